@@ -1,0 +1,551 @@
+"""Numeric kernels: the one dynamics implementation.
+
+`simulate`, the Gymnasium environments and the identifier all call these functions, so that a
+trajectory produced by any of them follows exactly the discrete-time order of DESIGN.md §3.3.
+
+Conventions
+-----------
+Road tables hold knots at stations ``s = i * ds`` (``i = 0 .. n-1``): position ``RX, RY``, unit
+tangent ``RTX, RTY`` and curvature ``RK``. Several roads are concatenated; a road is addressed by its
+offset ``off`` into the arrays, its knot count ``n`` and its spacing ``ds``. Between knots the
+centreline is the cubic Hermite interpolant of position with the exact tangents as derivatives
+(error ~ ds^4 kappa^3 / 384, about 1e-9 m at ds = 0.25 m, R = 40 m); outside the table it is
+extended along the end tangents.
+
+Vehicle parameters are packed as ``(m, Iz, a, b, k1, k2, i)``. Driver parameters are packed as
+``(Tp, Th, td, noise_std, form, blend, u_min)`` with ``form`` 0 = neural (eq. 3), 1 = correction
+(eq. 2).
+
+No ``fastmath``: every call site must produce bit-identical numbers.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+_JIT = {"cache": True, "nogil": True}
+
+# Packed-parameter layouts (column indices).
+VEH_M, VEH_IZ, VEH_A, VEH_B, VEH_K1, VEH_K2, VEH_I = range(7)
+N_VEH = 7
+DRV_TP, DRV_TH, DRV_TD, DRV_NOISE, DRV_FORM, DRV_BLEND, DRV_UMIN = range(7)
+N_DRV = 7
+FORM_NEURAL = 0
+FORM_CORRECTION = 1
+
+PROJECTION_TOL = 1e-10  # m, |along-track residual| at which the nearest-point search stops
+MAX_NEWTON = 12
+
+
+# --------------------------------------------------------------------------------------------
+# vehicle transfer-function coefficients (paper eq. 1; DESIGN.md §3.2)
+# --------------------------------------------------------------------------------------------
+def tf_coefficients_py(m, Iz, a, b, k1, k2, i, u):
+    """(G_ay, T1, T2, Ty1, Ty2) of a_y/delta_sw at speed u; works on floats and numpy arrays."""
+    l = a + b
+    K = (m / (l * l)) * (a / k2 - b / k1)
+    den = 1.0 + K * u * u
+    kkl = k1 * k2 * l * l
+    G = u * u / (i * l * den)
+    T1 = -u * (Iz * (k1 + k2) + m * (a * a * k1 + b * b * k2)) / (kkl * den)
+    T2 = m * Iz * u * u / (kkl * den)
+    Ty1 = b / u
+    Ty2 = -Iz / (k2 * l)
+    return G, T1, T2, Ty1, Ty2
+
+
+tf_coefficients = njit(**_JIT)(tf_coefficients_py)
+
+
+@njit(**_JIT)
+def tf_coefficients_packed(p, u):
+    return tf_coefficients(p[VEH_M], p[VEH_IZ], p[VEH_A], p[VEH_B], p[VEH_K1], p[VEH_K2],
+                           p[VEH_I], u)
+
+
+# --------------------------------------------------------------------------------------------
+# road
+# --------------------------------------------------------------------------------------------
+@njit(**_JIT)
+def road_eval(RX, RY, RTX, RTY, off, n, ds, s):
+    """Position (x, y) and tangent (dx/ds, dy/ds) of the centreline at station s."""
+    if s <= 0.0:
+        return RX[off] + s * RTX[off], RY[off] + s * RTY[off], RTX[off], RTY[off]
+    q = s / ds
+    i = int(q)
+    if i >= n - 1:
+        j = off + n - 1
+        e = s - (n - 1) * ds
+        return RX[j] + e * RTX[j], RY[j] + e * RTY[j], RTX[j], RTY[j]
+    t = q - i
+    j = off + i
+    t2 = t * t
+    omt = 1.0 - t
+    h00 = (1.0 + 2.0 * t) * omt * omt
+    h10 = t * omt * omt
+    h01 = t2 * (3.0 - 2.0 * t)
+    h11 = t2 * (t - 1.0)
+    x = h00 * RX[j] + h10 * ds * RTX[j] + h01 * RX[j + 1] + h11 * ds * RTX[j + 1]
+    y = h00 * RY[j] + h10 * ds * RTY[j] + h01 * RY[j + 1] + h11 * ds * RTY[j + 1]
+    d00 = 6.0 * (t2 - t)
+    d10 = 3.0 * t2 - 4.0 * t + 1.0
+    d11 = 3.0 * t2 - 2.0 * t
+    tx = d00 * (RX[j] - RX[j + 1]) / ds + d10 * RTX[j] + d11 * RTX[j + 1]
+    ty = d00 * (RY[j] - RY[j + 1]) / ds + d10 * RTY[j] + d11 * RTY[j + 1]
+    return x, y, tx, ty
+
+
+@njit(**_JIT)
+def road_curvature(RK, off, n, ds, s):
+    """Curvature at station s (linear between knots, constant outside)."""
+    if s <= 0.0:
+        return RK[off]
+    q = s / ds
+    i = int(q)
+    if i >= n - 1:
+        return RK[off + n - 1]
+    t = q - i
+    return (1.0 - t) * RK[off + i] + t * RK[off + i + 1]
+
+
+@njit(**_JIT)
+def road_frame(RX, RY, RTX, RTY, off, n, ds, s):
+    """Centreline point and unit tangent at s: the sensing frame of DESIGN.md §3.3."""
+    cx, cy, tx, ty = road_eval(RX, RY, RTX, RTY, off, n, ds, s)
+    nrm = math.sqrt(tx * tx + ty * ty)
+    return cx, cy, tx / nrm, ty / nrm
+
+
+@njit(**_JIT)
+def project(RX, RY, RTX, RTY, RK, off, n, ds, x, y, s):
+    """Nearest centreline point to (x, y) by Newton's method from the guess s.
+
+    Returns (s, lateral offset, tx, ty, cx, cy) with the frame evaluated at the returned s.
+    """
+    cx, cy, tx, ty = road_frame(RX, RY, RTX, RTY, off, n, ds, s)
+    for _ in range(MAX_NEWTON):
+        dx = x - cx
+        dy = y - cy
+        along = dx * tx + dy * ty
+        if abs(along) <= PROJECTION_TOL:
+            break
+        lat = dy * tx - dx * ty
+        den = 1.0 - road_curvature(RK, off, n, ds, s) * lat
+        if den < 0.2:
+            den = 0.2
+        s = s + along / den
+        cx, cy, tx, ty = road_frame(RX, RY, RTX, RTY, off, n, ds, s)
+    lat = (y - cy) * tx - (x - cx) * ty
+    return s, lat, tx, ty, cx, cy
+
+
+@njit(**_JIT)
+def preview_point(RX, RY, RTX, RTY, off, n, ds, s, u, tau, cx, cy, tx, ty):
+    """Lateral coordinate, in the frame (cx, cy, tx, ty), of the centreline point at s + u*tau."""
+    px, py, _, _ = road_eval(RX, RY, RTX, RTY, off, n, ds, s + u * tau)
+    return (py - cy) * tx - (px - cx) * ty
+
+
+@njit(**_JIT)
+def catmull_rom(p0, p1, p2, p3, t):
+    """Uniform Catmull-Rom (C1) interpolation between p1 (t = 0) and p2 (t = 1)."""
+    return 0.5 * (2.0 * p1 + (p2 - p0) * t
+                  + (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3) * t * t
+                  + (3.0 * (p1 - p2) + p3 - p0) * t * t * t)
+
+
+@njit(**_JIT)
+def preview_fp(RX, RY, RTX, RTY, off, n, ds, s, u, Tp, dtau, cx, cy, tx, ty):
+    """f_p: the preview profile at tau = Tp by Catmull-Rom over the grid tau_j = j * dtau."""
+    q = Tp / dtau
+    j = int(q)
+    t = q - j
+    p0 = preview_point(RX, RY, RTX, RTY, off, n, ds, s, u, (j - 1) * dtau, cx, cy, tx, ty)
+    p1 = preview_point(RX, RY, RTX, RTY, off, n, ds, s, u, j * dtau, cx, cy, tx, ty)
+    p2 = preview_point(RX, RY, RTX, RTY, off, n, ds, s, u, (j + 1) * dtau, cx, cy, tx, ty)
+    p3 = preview_point(RX, RY, RTX, RTY, off, n, ds, s, u, (j + 2) * dtau, cx, cy, tx, ty)
+    return catmull_rom(p0, p1, p2, p3, t)
+
+
+@njit(**_JIT)
+def profile_fp(P, Tp, dtau):
+    """f_p from a precomputed preview profile P[j] = P(j * dtau) (same arithmetic as preview_fp)."""
+    q = Tp / dtau
+    j = int(q)
+    t = q - j
+    return catmull_rom(P[j - 1], P[j], P[j + 1], P[j + 2], t)
+
+
+@njit(parallel=True, **_JIT)
+def project_many(RX, RY, RTX, RTY, RK, off, n, ds, x, y, s_guess, s_out, lat_out):
+    for k in prange(x.shape[0]):
+        s, lat, _, _, _, _ = project(RX, RY, RTX, RTY, RK, off, n, ds, x[k], y[k], s_guess[k])
+        s_out[k] = s
+        lat_out[k] = lat
+
+
+@njit(parallel=True, **_JIT)
+def preview_profile_many(RX, RY, RTX, RTY, off, n, ds, s, u, dtau, M, out):
+    """out[k, j] = P_k(j * dtau) for j = 0..M, with the frame at station s[k] and speed u[k]."""
+    for k in prange(s.shape[0]):
+        cx, cy, tx, ty = road_frame(RX, RY, RTX, RTY, off, n, ds, s[k])
+        for j in range(M + 1):
+            out[k, j] = preview_point(RX, RY, RTX, RTY, off, n, ds, s[k], u[k], j * dtau,
+                                      cx, cy, tx, ty)
+
+
+# --------------------------------------------------------------------------------------------
+# vehicle: linear 2-DOF single track, exact discretisation of (v, r) for a held input
+# --------------------------------------------------------------------------------------------
+@njit(**_JIT)
+def vehicle_A(p, u):
+    m = p[VEH_M]
+    Iz = p[VEH_IZ]
+    a = p[VEH_A]
+    b = p[VEH_B]
+    k1 = p[VEH_K1]
+    k2 = p[VEH_K2]
+    i = p[VEH_I]
+    a11 = (k1 + k2) / (m * u)
+    a12 = (a * k1 - b * k2) / (m * u) - u
+    a21 = (a * k1 - b * k2) / (Iz * u)
+    a22 = (a * a * k1 + b * b * k2) / (Iz * u)
+    b1 = -k1 / (m * i)
+    b2 = -a * k1 / (Iz * i)
+    return a11, a12, a21, a22, b1, b2
+
+
+@njit(**_JIT)
+def lateral_accel(p, v, r, dsw, u):
+    """a_y = v' + u r of the 2-DOF model for state (v, r), steering-wheel angle dsw, speed u."""
+    m = p[VEH_M]
+    a = p[VEH_A]
+    b = p[VEH_B]
+    k1 = p[VEH_K1]
+    k2 = p[VEH_K2]
+    return ((k1 + k2) * v / u + (a * k1 - b * k2) * r / u - k1 * dsw / p[VEH_I]) / m
+
+
+@njit(**_JIT)
+def expm_phi1_2x2(a11, a12, a21, a22, h):
+    """exp(A h) and phi1(A h) = sum (A h)^k / (k+1)! for a 2x2 A, by scaled Taylor series."""
+    m11 = a11 * h
+    m12 = a12 * h
+    m21 = a21 * h
+    m22 = a22 * h
+    nrm = max(abs(m11) + abs(m12), abs(m21) + abs(m22))
+    sq = 0
+    while nrm > 0.5:
+        nrm *= 0.5
+        sq += 1
+    sc = 0.5 ** sq
+    m11 *= sc
+    m12 *= sc
+    m21 *= sc
+    m22 *= sc
+    e11 = 1.0
+    e12 = 0.0
+    e21 = 0.0
+    e22 = 1.0
+    f11 = 1.0
+    f12 = 0.0
+    f21 = 0.0
+    f22 = 1.0
+    t11 = 1.0
+    t12 = 0.0
+    t21 = 0.0
+    t22 = 1.0
+    for k in range(1, 40):
+        n11 = (t11 * m11 + t12 * m21) / k
+        n12 = (t11 * m12 + t12 * m22) / k
+        n21 = (t21 * m11 + t22 * m21) / k
+        n22 = (t21 * m12 + t22 * m22) / k
+        t11 = n11
+        t12 = n12
+        t21 = n21
+        t22 = n22
+        e11 += t11
+        e12 += t12
+        e21 += t21
+        e22 += t22
+        kk = k + 1.0
+        f11 += t11 / kk
+        f12 += t12 / kk
+        f21 += t21 / kk
+        f22 += t22 / kk
+        if max(abs(t11), abs(t12), abs(t21), abs(t22)) < 1e-18:
+            break
+    for _ in range(sq):
+        # phi1(2M) = (phi1(M) + exp(M) phi1(M)) / 2 ; exp(2M) = exp(M)^2
+        g11 = 0.5 * (f11 + e11 * f11 + e12 * f21)
+        g12 = 0.5 * (f12 + e11 * f12 + e12 * f22)
+        g21 = 0.5 * (f21 + e21 * f11 + e22 * f21)
+        g22 = 0.5 * (f22 + e21 * f12 + e22 * f22)
+        f11 = g11
+        f12 = g12
+        f21 = g21
+        f22 = g22
+        n11 = e11 * e11 + e12 * e21
+        n12 = e11 * e12 + e12 * e22
+        n21 = e21 * e11 + e22 * e21
+        n22 = e21 * e12 + e22 * e22
+        e11 = n11
+        e12 = n12
+        e21 = n21
+        e22 = n22
+    return e11, e12, e21, e22, f11, f12, f21, f22
+
+
+@njit(**_JIT)
+def half_step_map(p, um, dt):
+    """Exact half-step (dt/2) map of (v, r) at speed um: x' = E x + G dsw. Returns (E, G) flat."""
+    a11, a12, a21, a22, b1, b2 = vehicle_A(p, um)
+    h = 0.5 * dt
+    e11, e12, e21, e22, f11, f12, f21, f22 = expm_phi1_2x2(a11, a12, a21, a22, h)
+    g1 = h * (f11 * b1 + f12 * b2)
+    g2 = h * (f21 * b1 + f22 * b2)
+    return e11, e12, e21, e22, g1, g2
+
+
+@njit(**_JIT)
+def vehicle_advance(E, X, Y, psi, cpsi, spsi, v, r, dsw, u0, u1, dt):
+    """Advance the vehicle by dt with dsw held; E = half_step_map(p, (u0+u1)/2, dt).
+
+    (v, r) are exact for the held input at the mid-step speed; psi, X, Y are integrated with
+    Simpson's rule on the exact mid-step and end states. Returns (X, Y, psi, cos psi, sin psi, v, r).
+    """
+    e11, e12, e21, e22, g1, g2 = E
+    vm = e11 * v + e12 * r + g1 * dsw
+    rm = e21 * v + e22 * r + g2 * dsw
+    v1 = e11 * vm + e12 * rm + g1 * dsw
+    r1 = e21 * vm + e22 * rm + g2 * dsw
+    psim = psi + dt * (5.0 * r + 8.0 * rm - r1) / 24.0
+    psi1 = psi + dt * (r + 4.0 * rm + r1) / 6.0
+    um = 0.5 * (u0 + u1)
+    cm = math.cos(psim)
+    sm = math.sin(psim)
+    c1 = math.cos(psi1)
+    s1 = math.sin(psi1)
+    xd0 = u0 * cpsi - v * spsi
+    yd0 = u0 * spsi + v * cpsi
+    xdm = um * cm - vm * sm
+    ydm = um * sm + vm * cm
+    xd1 = u1 * c1 - v1 * s1
+    yd1 = u1 * s1 + v1 * c1
+    X1 = X + dt * (xd0 + 4.0 * xdm + xd1) / 6.0
+    Y1 = Y + dt * (yd0 + 4.0 * ydm + yd1) / 6.0
+    return X1, Y1, psi1, c1, s1, v1, r1
+
+
+@njit(parallel=True, **_JIT)
+def open_loop_kernel(P, DSW, U, X0, dt, OX, OY, OPSI, OV, OR, OAY):
+    """Batched open-loop integration: steering DSW[b, k] held on [t_k, t_k+1); U has N+1 columns.
+
+    X0[b] = (X, Y, psi, v, r) at t_0. Outputs hold the state at t_k (k = 0..N) and a_y at t_k
+    with DSW[b, k] (the last a_y uses DSW[b, N-1]).
+    """
+    B, N = DSW.shape
+    for b in prange(B):
+        p = P[b]
+        X = X0[b, 0]
+        Y = X0[b, 1]
+        psi = X0[b, 2]
+        v = X0[b, 3]
+        r = X0[b, 4]
+        c = math.cos(psi)
+        s = math.sin(psi)
+        um_last = -1.0
+        E = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        for k in range(N + 1):
+            OX[b, k] = X
+            OY[b, k] = Y
+            OPSI[b, k] = psi
+            OV[b, k] = v
+            OR[b, k] = r
+            kk = k if k < N else N - 1
+            OAY[b, k] = lateral_accel(p, v, r, DSW[b, kk], U[b, k])
+            if k == N:
+                break
+            um = 0.5 * (U[b, k] + U[b, k + 1])
+            if um != um_last:
+                E = half_step_map(p, um, dt)
+                um_last = um
+            X, Y, psi, c, s, v, r = vehicle_advance(E, X, Y, psi, c, s, v, r, DSW[b, k],
+                                                    U[b, k], U[b, k + 1], dt)
+
+
+# --------------------------------------------------------------------------------------------
+# driver: the paper's neural preview-follower (eq. 3, 4) and the eq. 2 correction form
+# --------------------------------------------------------------------------------------------
+@njit(**_JIT)
+def driver_gains(Tp, Th, td, G, T1, Ty1):
+    """(K0, w4 = K0 - Tp^2/2, output gain 1/(K0 G_ay)) of the neural preview-follower."""
+    Tq1 = Th + td + T1 - Ty1
+    if Tq1 < 0.05:
+        Tq1 = 0.05
+    K0 = Tp * Tp * Tp / (6.0 * Tq1)
+    return K0, K0 - 0.5 * Tp * Tp, 1.0 / (K0 * G)
+
+
+@njit(**_JIT)
+def driver_command(dp, pv, fp, y, ydot, yddot, u, ystar_prev, dt):
+    """Step 2 of DESIGN.md §3.3: command c_k [rad, steering wheel].
+
+    dp: packed driver params, pv: the driver's internal vehicle model. Returns (c, ystar) where
+    ystar is the correction form's desired lateral acceleration (0 for the neural form).
+    """
+    Tp = dp[DRV_TP]
+    Th = dp[DRV_TH]
+    td = dp[DRV_TD]
+    ud = u if u > dp[DRV_UMIN] else dp[DRV_UMIN]
+    G, T1, T2, Ty1, Ty2 = tf_coefficients_packed(pv, ud)
+    if dp[DRV_FORM] == FORM_NEURAL:
+        K0, w4, gain = driver_gains(Tp, Th, td, G, T1, Ty1)
+        return (fp - y - Tp * ydot + w4 * yddot) * gain, 0.0
+    ystar = 2.0 * (fp - y - Tp * ydot) / (Tp * Tp)
+    Tc = td + Th + T1 - Ty1 - dp[DRV_BLEND] * Tp / 3.0
+    if ystar_prev != ystar_prev:  # NaN marks "no previous sample": no derivative kick at k = 0
+        ystar_prev = ystar
+    return (ystar + Tc * (ystar - ystar_prev) / dt) / G, ystar
+
+
+@njit(**_JIT)
+def delayed_command(hist, k, d):
+    """Step 3: c(t_k - t_d) by Catmull-Rom over the history (c_j = 0 for j < 0); d = td/dt >= 2."""
+    q = k - d
+    j = int(math.floor(q))
+    t = q - j
+    c0 = hist[j - 1] if j - 1 >= 0 else 0.0
+    c1 = hist[j] if j >= 0 else 0.0
+    c2 = hist[j + 1] if j + 1 >= 0 else 0.0
+    c3 = hist[j + 2] if j + 2 >= 0 else 0.0
+    return catmull_rom(c0, c1, c2, c3, t)
+
+
+# --------------------------------------------------------------------------------------------
+# closed loop
+# --------------------------------------------------------------------------------------------
+@njit(parallel=True, **_JIT)
+def closed_loop_kernel(RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS,
+                       VP, DVP, DP, U, Z, INIT, dt, dtau, max_offset,
+                       OS, OY, OYD, OYDD, ODSW, ODCMD, ONOISE, OX, OYY, OPSI, OV, OR, OSEC, ODIV):
+    """Closed-loop episodes, one per row b, following DESIGN.md §3.3 steps 1-6.
+
+    U[b] has N+1 speeds (t_0..t_N); Z[b] the N standard normals of the driver's disturbance;
+    INIT[b] = (s0, y0, heading0). Outputs are (B, N); ODIV[b] = first frozen step or -1.
+    """
+    B, N = Z.shape
+    for b in prange(B):
+        off = ROFF[b]
+        n = RN[b]
+        ds = RDS[b]
+        vp = VP[b]
+        dvp = DVP[b]
+        dp = DP[b]
+        Tp = dp[DRV_TP]
+        Th = dp[DRV_TH]
+        d = dp[DRV_TD] / dt
+        sig = dp[DRV_NOISE]
+        alpha = math.exp(-dt / Th)
+        hist = np.zeros(N)
+        # initial state: on the road at s0, offset y0, heading error heading0, v = r = 0
+        s = INIT[b, 0]
+        cx, cy, tx, ty = road_frame(RX, RY, RTX, RTY, off, n, ds, s)
+        X = cx - INIT[b, 1] * ty
+        Y = cy + INIT[b, 1] * tx
+        psi = math.atan2(ty, tx) + INIT[b, 2]
+        c = math.cos(psi)
+        sn = math.sin(psi)
+        v = 0.0
+        r = 0.0
+        delta = 0.0
+        dsw_prev = 0.0
+        ystar_prev = np.nan
+        um_last = -1.0
+        E = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        ODIV[b] = -1
+        frozen = -1
+        for k in range(N):
+            u = U[b, k]
+            # 1. sense
+            s, lat, tx, ty, cx, cy = project(RX, RY, RTX, RTY, RK, off, n, ds, X, Y, s)
+            ydot = u * (sn * tx - c * ty) + v * (c * tx + sn * ty)
+            yddot = lateral_accel(vp, v, r, dsw_prev, u)
+            # 2. decide
+            fp = preview_fp(RX, RY, RTX, RTY, off, n, ds, s, u, Tp, dtau, cx, cy, tx, ty)
+            ck, ystar_prev = driver_command(dp, dvp, fp, lat, ydot, yddot, u, ystar_prev, dt)
+            hist[k] = ck
+            # 3. delay, 4. lag, 5. disturbance
+            delta = alpha * delta + (1.0 - alpha) * delayed_command(hist, k, d)
+            noise = sig * Z[b, k]
+            dsw = delta + noise
+            OS[b, k] = s
+            OY[b, k] = lat
+            OYD[b, k] = ydot
+            OYDD[b, k] = yddot
+            ODSW[b, k] = dsw
+            ODCMD[b, k] = delta
+            ONOISE[b, k] = noise
+            OX[b, k] = X
+            OYY[b, k] = Y
+            OPSI[b, k] = psi
+            OV[b, k] = v
+            OR[b, k] = r
+            ki = int(s / ds)
+            if ki < 0:
+                ki = 0
+            elif ki > n - 1:
+                ki = n - 1
+            OSEC[b, k] = RSEC[off + ki]
+            if abs(lat) > max_offset:
+                frozen = k
+                break
+            # 6. advance the vehicle with dsw held
+            u1 = U[b, k + 1]
+            um = 0.5 * (u + u1)
+            if um != um_last:
+                E = half_step_map(vp, um, dt)
+                um_last = um
+            Xn, Yn, psin, cn, snn, vn, rn = vehicle_advance(E, X, Y, psi, c, sn, v, r, dsw,
+                                                            u, u1, dt)
+            if not (math.isfinite(Xn) and math.isfinite(Yn) and math.isfinite(psin)
+                    and math.isfinite(vn) and math.isfinite(rn) and math.isfinite(delta)):
+                frozen = k
+                break
+            # next projection guess: the along-track displacement
+            den = 1.0 - road_curvature(RK, off, n, ds, s) * lat
+            if den < 0.2:
+                den = 0.2
+            s = s + ((Xn - X) * tx + (Yn - Y) * ty) / den
+            X, Y, psi, c, sn, v, r = Xn, Yn, psin, cn, snn, vn, rn
+            dsw_prev = dsw
+        if frozen >= 0:
+            ODIV[b] = frozen
+            for k in range(frozen + 1, N):
+                OS[b, k] = OS[b, frozen]
+                OY[b, k] = OY[b, frozen]
+                OYD[b, k] = OYD[b, frozen]
+                OYDD[b, k] = OYDD[b, frozen]
+                ODSW[b, k] = ODSW[b, frozen]
+                ODCMD[b, k] = ODCMD[b, frozen]
+                ONOISE[b, k] = ONOISE[b, frozen]
+                OX[b, k] = OX[b, frozen]
+                OYY[b, k] = OYY[b, frozen]
+                OPSI[b, k] = OPSI[b, frozen]
+                OV[b, k] = OV[b, frozen]
+                OR[b, k] = OR[b, frozen]
+                OSEC[b, k] = OSEC[b, frozen]
+
+
+@njit(parallel=True, **_JIT)
+def road_eval_many(RX, RY, RTX, RTY, off, n, ds, s, out):
+    """out[:, k] = (x, y, tx, ty) at station s[k] (tangent unnormalised, as road_eval)."""
+    for k in prange(s.shape[0]):
+        x, y, tx, ty = road_eval(RX, RY, RTX, RTY, off, n, ds, s[k])
+        out[0, k] = x
+        out[1, k] = y
+        out[2, k] = tx
+        out[3, k] = ty

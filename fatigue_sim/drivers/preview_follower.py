@@ -1,0 +1,143 @@
+"""The paper's neural preview-follower driver (Zhao 2015 eq. 3, 4; DESIGN.md §3.3).
+
+Command at step k [rad, steering wheel]::
+
+    T_q1 = max(T_h + t_d + T_1(u) − T_y1(u), 0.05)                      (eq. 4)
+    T_q2 = T_h T_1 + t_d²/2 + (t_d − T_y1)(T_h + T_1 − T_y1) + T_2 − T_y2
+    K0   = T_p³ / (6 T_q1)                                               (eq. 3)
+    c    = (f_p − y − T_p ẏ + (K0 − T_p²/2) ÿ) / (K0 G_ay(u))
+    δ_sw = e^{−t_d s} / (1 + T_h s) · c + n,   n ~ N(0, noise_std²) per sample
+
+The neuron weights on (f_p, y, ẏ, ÿ) are (1, −1, −T_p, K0 − T_p²/2) and the output gain is
+1/(K0 G_ay): the gain with zero steady-state error on a constant-radius curve in the small-angle
+limit (derived; the paper does not print it). ``form="correction"`` gives eq. 2's classic
+preview-follower c = (1 + T_c s) ÿ*/G_ay with ÿ* = 2(f_p − y − T_p ẏ)/T_p² and
+T_c = t_d + T_h + T_1 − T_y1 − a T_p/3 (blend ``a``; the derivative by a backward difference).
+The driver's vehicle coefficients come from its own vehicle model, evaluated at max(u, u_min).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from .. import _kernels as K
+from .._validate import check_choice, check_scalar
+from ..vehicle import VehicleParams
+
+FORMS = ("neural", "correction")
+DRIVER_MIN_SPEED = 8.0  # m/s: below it the driver's coefficients are clamped (DESIGN.md §3.1)
+
+
+@dataclass(frozen=True)
+class DriverParams:
+    """Driver-model parameters.
+
+    Parameters
+    ----------
+    Tp : float
+        Preview time T_p [s], in (0, 10]; a simulation also needs it on its preview grid.
+    Th : float
+        Operating (lag) time constant T_h [s], in (0, 2].
+    td : float
+        Neural reaction delay t_d [s], in (0, 2]; a simulation needs t_d ≥ 2 dt.
+    noise_std : float
+        Standard deviation of the white steering-wheel disturbance per sample [rad], in [0, 0.5].
+    """
+
+    Tp: float
+    Th: float
+    td: float
+    noise_std: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name, hi in (("Tp", 10.0), ("Th", 2.0), ("td", 2.0)):
+            object.__setattr__(self, name, check_scalar(
+                f"DriverParams.{name}", getattr(self, name), 0.0, hi, lo_open=True, unit="s"))
+        object.__setattr__(self, "noise_std", check_scalar(
+            "DriverParams.noise_std", self.noise_std, 0.0, 0.5, unit="rad"))
+
+    def as_dict(self) -> dict[str, float]:
+        return {"Tp": self.Tp, "Th": self.Th, "td": self.td, "noise_std": self.noise_std}
+
+
+class DriverCoefficients(NamedTuple):
+    """Coefficients of the neural preview-follower at one speed (times in s)."""
+
+    Tq1: float
+    Tq2: float
+    K0: float
+    weights: np.ndarray  # on (f_p, y, ẏ, ÿ)
+    gain: float  # 1 / (K0 G_ay) [rad per m]
+    Tc: float  # eq. 2 correction time (for form="correction")
+
+
+class PreviewFollowerDriver:
+    """The paper's preview-follower as a driver for :func:`fatigue_sim.simulate`.
+
+    Parameters
+    ----------
+    params : DriverParams
+    vehicle : VehicleParams, optional
+        The driver's internal vehicle model (default: the default car). For the linear car the
+        true vehicle is the natural choice; a mismatch models a driver who misjudges the car.
+    form : {"neural", "correction"}
+        Eq. 3 neural form (default) or eq. 2 correction-link form.
+    blend : float
+        The "a" of eq. 2 (correction form only), in [0, 1].
+    u_min : float
+        Speed [m/s] below which the driver's coefficients are clamped.
+    """
+
+    def __init__(self, params: DriverParams, vehicle: VehicleParams | None = None, *,
+                 form: str = "neural", blend: float = 1.0,
+                 u_min: float = DRIVER_MIN_SPEED) -> None:
+        if not isinstance(params, DriverParams):
+            raise ValueError(f"params must be DriverParams, got {type(params).__name__}")
+        if vehicle is not None and not isinstance(vehicle, VehicleParams):
+            raise ValueError(f"vehicle must be VehicleParams, got {type(vehicle).__name__}")
+        self.params = params
+        self.vehicle = vehicle
+        self.form = check_choice("form", form, FORMS)
+        self.blend = check_scalar("blend", blend, 0.0, 1.0)
+        self.u_min = check_scalar("u_min", u_min, 1.0, 40.0, unit="m/s")
+
+    def __repr__(self) -> str:
+        veh = self.vehicle.name if self.vehicle else "default"
+        return f"PreviewFollowerDriver({self.params}, vehicle={veh!r}, form={self.form!r})"
+
+    def internal_vehicle(self, true_vehicle: VehicleParams | None = None) -> VehicleParams:
+        """The vehicle model the driver uses (its own, else the true one, else the default)."""
+        return self.vehicle or true_vehicle or VehicleParams()
+
+    def packed(self) -> np.ndarray:
+        """(Tp, Th, td, noise_std, form, blend, u_min) as the kernels take it."""
+        p = self.params
+        return np.array([p.Tp, p.Th, p.td, p.noise_std, FORMS.index(self.form), self.blend,
+                         self.u_min])
+
+    def coefficients(self, u: float, true_vehicle: VehicleParams | None = None
+                     ) -> DriverCoefficients:
+        """T_q1, T_q2 (eq. 4), K0 and the neuron weights (eq. 3), gain, T_c (eq. 2) at ``u``."""
+        u = check_scalar("u", u, 1.0, None, unit="m/s")
+        veh = self.internal_vehicle(true_vehicle)
+        G, T1, T2, Ty1, Ty2 = veh.tf(max(u, self.u_min))
+        p = self.params
+        K0, w4, gain = K.driver_gains(p.Tp, p.Th, p.td, G, T1, Ty1)
+        Tq1 = max(p.Th + p.td + T1 - Ty1, 0.05)
+        Tq2 = p.Th * T1 + p.td**2 / 2 + (p.td - Ty1) * (p.Th + T1 - Ty1) + T2 - Ty2
+        Tc = p.td + p.Th + T1 - Ty1 - self.blend * p.Tp / 3.0
+        return DriverCoefficients(Tq1=Tq1, Tq2=Tq2, K0=K0,
+                                  weights=np.array([1.0, -1.0, -p.Tp, w4]), gain=gain, Tc=Tc)
+
+
+def as_driver(driver: Any) -> PreviewFollowerDriver:
+    """Accept DriverParams or PreviewFollowerDriver."""
+    if isinstance(driver, PreviewFollowerDriver):
+        return driver
+    if isinstance(driver, DriverParams):
+        return PreviewFollowerDriver(driver)
+    raise ValueError(f"driver must be DriverParams or PreviewFollowerDriver, "
+                     f"got {type(driver).__name__}")

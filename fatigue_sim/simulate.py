@@ -1,0 +1,389 @@
+"""Closed-loop simulation of the driver–vehicle–road loop (DESIGN.md §3.3), one or many episodes.
+
+A batch is simulated together by one compiled kernel, parallel over episodes; roads, vehicles,
+speeds, drivers and seeds may differ per episode.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from . import _kernels as K
+from . import seeding
+from ._validate import check_finite_array, check_scalar
+from .drivers import DriverParams, PreviewFollowerDriver, as_driver
+from .preview import PreviewGrid, preview_profile
+from .road import SECTION_KINDS, Road, pack_roads
+from .vehicle import VehicleParams
+
+FIELDS: tuple[str, ...] = ("t", "s", "u", "y", "ydot", "yddot", "delta_sw", "delta_cmd", "noise",
+                           "X", "Y", "psi", "v", "r", "section")
+"""Per-step fields of a :class:`Trajectory`, in record order."""
+
+UNITS: dict[str, str] = {
+    "t": "s", "s": "m", "u": "m/s", "y": "m", "ydot": "m/s", "yddot": "m/s^2",
+    "delta_sw": "rad", "delta_cmd": "rad", "noise": "rad", "X": "m", "Y": "m", "psi": "rad",
+    "v": "m/s", "r": "rad/s", "section": "code (0 gentle, 1 large_curvature)",
+}
+DESCRIPTIONS: dict[str, str] = {
+    "t": "time t_k = k dt",
+    "s": "station of the road point nearest the centre of mass",
+    "u": "forward speed (exogenous)",
+    "y": "lateral offset of the centre of mass from the centreline, > 0 left (as sensed)",
+    "ydot": "lateral velocity in the road frame at s_k (as sensed)",
+    "yddot": "lateral acceleration a_y with the previous steering held (as sensed)",
+    "delta_sw": "steering-wheel angle applied on [t_k, t_k+1): delta_cmd + noise",
+    "delta_cmd": "driver's steering after delay and lag, before the disturbance",
+    "noise": "driver's white steering disturbance n_k",
+    "X": "global position of the centre of mass",
+    "Y": "global position of the centre of mass",
+    "psi": "vehicle heading, counter-clockwise from +X",
+    "v": "lateral velocity in the body frame",
+    "r": "yaw rate",
+    "section": "section kind at s_k",
+}
+MAX_DURATION = 1e5  # s
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """White measurement noise added to the *recorded* signals only (standard deviations).
+
+    The driver acts on the true state. Drawn from the episode's sensor-noise stream
+    (:mod:`fatigue_sim.seeding`), so switching it on leaves the driver's disturbance unchanged.
+    """
+
+    y: float = 0.0  # m
+    ydot: float = 0.0  # m/s
+    yddot: float = 0.0  # m/s^2
+    delta_sw: float = 0.0  # rad
+
+    def __post_init__(self) -> None:
+        for name, hi in (("y", 1.0), ("ydot", 1.0), ("yddot", 5.0), ("delta_sw", 0.2)):
+            check_scalar(f"SensorNoise.{name}", getattr(self, name), 0.0, hi)
+
+    @property
+    def active(self) -> bool:
+        return any((self.y, self.ydot, self.yddot, self.delta_sw))
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """A recorded episode, or a batch of them (fields then have a leading batch axis).
+
+    Per-step fields (see :data:`FIELDS`, :data:`UNITS`): ``t, s, u, y, ydot, yddot, delta_sw,
+    delta_cmd, noise, X, Y, psi, v, r, section``; row k is the state sensed at t_k and the
+    steering applied on [t_k, t_k+1). ``diverged`` flags episodes whose |y| exceeded
+    ``max_offset`` (or whose state became non-finite); from ``diverged_at`` (step index, −1 if
+    none) on, every field holds its value at that step — never NaN.
+    """
+
+    t: np.ndarray
+    s: np.ndarray
+    u: np.ndarray
+    y: np.ndarray
+    ydot: np.ndarray
+    yddot: np.ndarray
+    delta_sw: np.ndarray
+    delta_cmd: np.ndarray
+    noise: np.ndarray
+    X: np.ndarray
+    Y: np.ndarray
+    psi: np.ndarray
+    v: np.ndarray
+    r: np.ndarray
+    section: np.ndarray
+    diverged: np.ndarray
+    diverged_at: np.ndarray
+    dt: float
+    preview: PreviewGrid
+    road: Road | tuple[Road, ...]
+    vehicle: VehicleParams | tuple[VehicleParams, ...]
+    driver: PreviewFollowerDriver | tuple[PreviewFollowerDriver, ...]
+    seed: Any = None
+    sensor_noise: SensorNoise | None = None
+    extras: dict[str, np.ndarray] = field(default_factory=dict)
+
+    # ---- shape -----------------------------------------------------------------------------
+    @property
+    def batched(self) -> bool:
+        return self.s.ndim == 2
+
+    @property
+    def batch_size(self) -> int:
+        return self.s.shape[0] if self.batched else 1
+
+    @property
+    def n_steps(self) -> int:
+        return self.s.shape[-1]
+
+    @property
+    def duration(self) -> float:
+        return self.n_steps * self.dt
+
+    def __len__(self) -> int:
+        return self.batch_size
+
+    def episode(self, i: int) -> Trajectory:
+        """Row ``i`` of a batch as a single-episode trajectory."""
+        if not self.batched:
+            if i != 0:
+                raise IndexError("a single trajectory has only episode 0")
+            return self
+        i = range(self.batch_size)[i]
+        per = {f: getattr(self, f)[i] for f in (*FIELDS, "diverged", "diverged_at")}
+        seeds = self.seed[i] if isinstance(self.seed, list) else self.seed
+        return replace(self, **per, road=self.road[i], vehicle=self.vehicle[i],
+                       driver=self.driver[i], seed=seeds,
+                       extras={k: v[i] for k, v in self.extras.items()})
+
+    __getitem__ = episode
+
+    def __iter__(self) -> Iterator[Trajectory]:
+        return (self.episode(i) for i in range(self.batch_size))
+
+    def preview_profile(self) -> np.ndarray:
+        """P_k(τ_j) of a single episode, shape (N, M+1), recomputed from (s, u) and the road."""
+        if self.batched:
+            raise ValueError("preview_profile() needs a single episode: use traj.episode(i)")
+        return preview_profile(self.road, self.s, self.u, self.preview)
+
+    def section_kinds(self) -> np.ndarray:
+        """Section kind names per step."""
+        return np.asarray(SECTION_KINDS, dtype=object)[self.section]
+
+
+def _is_seq(x: Any) -> bool:
+    return isinstance(x, list | tuple)
+
+
+def _broadcast(name: str, value: Any, n: int) -> list[Any]:
+    if _is_seq(value):
+        if len(value) != n:
+            raise ValueError(f"{name} must have one entry per episode ({n}), got {len(value)}")
+        return list(value)
+    return [value] * n
+
+
+def _speed_rows(speeds: list[Any], roads: list[Road], n: int, dt: float, duration: float,
+                s0: list[float]) -> np.ndarray:
+    U = np.empty((len(speeds), n + 1))
+    cache: dict[tuple[int, float], np.ndarray] = {}
+    for b, (sp, road) in enumerate(zip(speeds, roads)):
+        if sp is None:
+            key = (id(road), s0[b])
+            if key not in cache:
+                cache[key] = road.speed_schedule(duration, dt, s0[b]).u
+            U[b] = cache[key]
+            continue
+        arr = check_finite_array("speed", sp, ndim=(0, 1))
+        if arr.ndim == 0:
+            U[b] = float(arr)
+        elif len(arr) == n + 1:
+            U[b] = arr
+        elif len(arr) == n:
+            U[b, :n] = arr
+            U[b, n] = arr[-1]
+        else:
+            raise ValueError(f"speed array must have N = {n} or N + 1 = {n + 1} samples "
+                             f"(duration / dt), got {len(arr)}")
+    return U
+
+
+def simulate(road: Road | Sequence[Road], vehicle: VehicleParams | Sequence[VehicleParams] | None
+             = None, driver: Any = None, speed: Any = None, duration: float = 60.0,
+             dt: float = 0.01, seed: Any = 0, *, preview: PreviewGrid | None = None,
+             s0: float | Sequence[float] = 0.0, y0: float | Sequence[float] = 0.0,
+             heading0: float | Sequence[float] = 0.0, sensor_noise: SensorNoise | None = None,
+             max_offset: float = 5.0) -> Trajectory:
+    """Simulate the closed loop for one episode or a batch.
+
+    Parameters
+    ----------
+    road : Road or list of Road
+    vehicle : VehicleParams or list, optional
+        The true car (default: the default car).
+    driver : DriverParams, PreviewFollowerDriver, or a list of them
+        A bare :class:`DriverParams` means the neural form with the true car as internal model.
+    speed : None, float, 1-D array, or a list of those
+        ``None``: the road's default speed profile driven from ``s0`` (exogenous, a function of
+        time). A float: constant speed [m/s]. An array: u at t_0..t_N (N or N+1 samples). A list
+        gives one entry per episode.
+    duration : float
+        Episode length [s]; N = round(duration / dt) steps.
+    dt : float
+        Step [s], in (0, 0.1].
+    seed : int, SeedSequence, or list
+        Driver disturbance: an int seed ``s`` means ``default_rng(s)``, one standard normal per
+        step. A list gives one seed per episode (row i equals the single episode with seed i);
+        an int for a batch means the children of ``SeedSequence(s).spawn(B)``.
+    preview : PreviewGrid, optional
+        Preview grid (default Δτ = 0.05 s, horizon 3 s).
+    s0, y0, heading0 : float or list
+        Initial station [m], lateral offset [m] and heading relative to the road [rad].
+    sensor_noise : SensorNoise, optional
+        Noise on the recorded y, ẏ, ÿ, δ_sw (its own random stream).
+    max_offset : float
+        |y| [m] beyond which an episode counts as diverged and is frozen.
+
+    Returns
+    -------
+    Trajectory
+        Fields of shape (N,), or (B, N) for a batch.
+    """
+    if driver is None:
+        raise ValueError("driver is required (DriverParams or PreviewFollowerDriver)")
+    preview = preview or PreviewGrid()
+    if not isinstance(preview, PreviewGrid):
+        raise ValueError("preview must be a PreviewGrid")
+    dt = check_scalar("dt", dt, 0.0, 0.1, lo_open=True, unit="s")
+    duration = check_scalar("duration", duration, 0.0, MAX_DURATION, lo_open=True, unit="s")
+    n = int(round(duration / dt))
+    if n < 1:
+        raise ValueError(f"duration must be at least one step (dt = {dt:g} s), got {duration:g}")
+    max_offset = check_scalar("max_offset", max_offset, 0.0, 100.0, lo_open=True, unit="m")
+    if sensor_noise is not None and not isinstance(sensor_noise, SensorNoise):
+        raise ValueError("sensor_noise must be a SensorNoise")
+
+    # ---- batch shape ---------------------------------------------------------------------
+    batch_args = {"road": road, "vehicle": vehicle, "driver": driver, "s0": s0, "y0": y0,
+                  "heading0": heading0}
+    if isinstance(speed, list | tuple):
+        batch_args["speed"] = speed
+    elif isinstance(speed, np.ndarray) and speed.ndim == 2:
+        speed = list(speed)
+        batch_args["speed"] = speed
+    if _is_seq(seed):
+        batch_args["seed"] = seed
+    lens = {k: len(v) for k, v in batch_args.items() if _is_seq(v)}
+    batched = bool(lens)
+    B = max(lens.values()) if lens else 1
+    bad = {k: m for k, m in lens.items() if m != B}
+    if bad:
+        raise ValueError(f"batched arguments must have the same length; got {lens}")
+    if B < 1:
+        raise ValueError("a batch must contain at least one episode")
+
+    roads = _broadcast("road", road, B)
+    for r in roads:
+        if not isinstance(r, Road):
+            raise ValueError(f"road must be a Road, got {type(r).__name__}")
+    vehicles = _broadcast("vehicle", VehicleParams() if vehicle is None else vehicle, B)
+    for v in vehicles:
+        if not isinstance(v, VehicleParams):
+            raise ValueError(f"vehicle must be VehicleParams, got {type(v).__name__}")
+    drivers = [as_driver(d) for d in _broadcast("driver", driver, B)]
+    speeds = _broadcast("speed", speed, B)
+    s0s = [check_scalar("s0", x, 0.0, None, unit="m") for x in _broadcast("s0", s0, B)]
+    y0s = [check_scalar("y0", x, -max_offset, max_offset, unit="m")
+           for x in _broadcast("y0", y0, B)]
+    h0s = [check_scalar("heading0", x, -math.pi / 2, math.pi / 2, lo_open=True, hi_open=True,
+                        unit="rad") for x in _broadcast("heading0", heading0, B)]
+    seeds = seeding.episode_seeds(seed, B) if batched else [seeding.as_seed_sequence(seed)]
+
+    # ---- per-episode checks ----------------------------------------------------------------
+    for d in drivers:
+        p = d.params
+        preview.check_tp(p.Tp, "DriverParams.Tp")
+        if p.td < 2 * dt - 1e-12:
+            raise ValueError(f"DriverParams.td must be >= 2*dt = {2 * dt:g} s (the delay is "
+                             f"interpolated over 4 past commands), got {p.td:g}")
+    U = _speed_rows(speeds, roads, n, dt, duration, s0s)
+    if not np.all(np.isfinite(U)):
+        raise ValueError("speed must be finite")
+    if U.min() < 1.0:
+        raise ValueError(f"speed must be >= 1 m/s, got {U.min():g}")
+    for b in range(B):
+        umax = float(U[b].max())
+        vehicles[b].check_speed(umax)
+        dv = drivers[b].internal_vehicle(vehicles[b])
+        dv.check_speed(max(umax, drivers[b].u_min), name="the driver's model speed")
+        _check_road_length(roads[b], s0s[b], U[b], dt, preview, b if batched else None)
+        if speeds[b] is not None and np.ndim(speeds[b]) == 0:
+            _warn_lateral_accel(roads[b], float(U[b, 0]), s0s[b], U[b], dt, preview)
+
+    # ---- noise ---------------------------------------------------------------------------------
+    Z = np.zeros((B, n))
+    for b, (ss, d) in enumerate(zip(seeds, drivers)):
+        if d.params.noise_std > 0.0:
+            Z[b] = np.random.default_rng(ss).standard_normal(n)
+
+    # ---- kernel --------------------------------------------------------------------------------
+    RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS = pack_roads(roads)
+    VP = np.stack([v.packed() for v in vehicles])
+    DVP = np.stack([d.internal_vehicle(v).packed() for d, v in zip(drivers, vehicles)])
+    DP = np.stack([d.packed() for d in drivers])
+    INIT = np.array([s0s, y0s, h0s], dtype=float).T.copy()
+    out = {name: np.empty((B, n)) for name in ("s", "y", "ydot", "yddot", "delta_sw",
+                                               "delta_cmd", "noise", "X", "Y", "psi", "v", "r")}
+    sec = np.empty((B, n), dtype=np.int8)
+    div = np.empty(B, dtype=np.int64)
+    K.closed_loop_kernel(RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS, VP, DVP, DP, U, Z, INIT,
+                         dt, preview.dtau, max_offset,
+                         out["s"], out["y"], out["ydot"], out["yddot"], out["delta_sw"],
+                         out["delta_cmd"], out["noise"], out["X"], out["Y"], out["psi"],
+                         out["v"], out["r"], sec, div)
+
+    if sensor_noise is not None and sensor_noise.active:
+        for b, ss in enumerate(seeds):
+            z = seeding.stream(ss, seeding.SENSOR_NOISE).standard_normal((4, n))
+            stop = n if div[b] < 0 else div[b] + 1  # frozen rows stay frozen
+            for row, (name, sd) in enumerate((("y", sensor_noise.y), ("ydot", sensor_noise.ydot),
+                                              ("yddot", sensor_noise.yddot),
+                                              ("delta_sw", sensor_noise.delta_sw))):
+                out[name][b, :stop] += sd * z[row, :stop]
+                if stop < n:
+                    out[name][b, stop:] = out[name][b, stop - 1]
+
+    t = np.arange(n) * dt
+    fields_ = dict(out, t=np.broadcast_to(t, (B, n)), u=U[:, :n], section=sec)
+    diverged = div >= 0
+    seed_meta = [{"entropy": s.entropy, "spawn_key": list(s.spawn_key)} for s in seeds]
+    if not batched:
+        fields_ = {k: v[0] for k, v in fields_.items()}
+        fields_["t"] = t
+        return Trajectory(**fields_, diverged=np.bool_(diverged[0]),
+                          diverged_at=np.int64(div[0]), dt=dt, preview=preview, road=roads[0],
+                          vehicle=vehicles[0], driver=drivers[0], seed=seed_meta[0],
+                          sensor_noise=sensor_noise)
+    return Trajectory(**fields_, diverged=diverged, diverged_at=div, dt=dt, preview=preview,
+                      road=tuple(roads), vehicle=tuple(vehicles), driver=tuple(drivers),
+                      seed=seed_meta, sensor_noise=sensor_noise)
+
+
+def _check_road_length(road: Road, s0: float, u: np.ndarray, dt: float, preview: PreviewGrid,
+                       row: int | None) -> None:
+    if s0 >= road.length:
+        raise ValueError(f"s0 must be in [0, {road.length:g}) m (the road's length), got {s0:g}")
+    travel = float(np.sum(0.5 * (u[1:] + u[:-1])) * dt)
+    # the car's station may run ahead of the centreline distance by |kappa y|; 1 % + 5 m margin
+    need = s0 + travel * 1.01 + 5.0 + float(u.max()) * preview.horizon
+    if need > road.length:
+        where = "" if row is None else f" (episode {row})"
+        raise ValueError(
+            f"road too short for the episode and its preview{where}: needs {need:.1f} m "
+            f"(start {s0:.1f} m + travel {travel:.1f} m + preview {u.max() * preview.horizon:.1f} "
+            f"m + margin), road has {road.length:.1f} m; short by {need - road.length:.1f} m")
+
+
+def _warn_lateral_accel(road: Road, u: float, s0: float, U: np.ndarray, dt: float,
+                        preview: PreviewGrid) -> None:
+    travel = float(np.sum(U) * dt)
+    spans = [sp for sp in road.lateral_accel_violations(u) if sp[0] <= s0 + travel
+             and sp[1] >= s0]
+    if spans:
+        a, b, kind = spans[0]
+        warnings.warn(
+            f"constant speed {u:g} m/s exceeds a_lat_max = {road.speed_limits.a_lat_max:g} m/s^2 "
+            f"on the {kind} section at s = {a:.0f}-{b:.0f} m ({len(spans)} span(s) in all); the "
+            f"linear-tyre model is outside its range there", UserWarning, stacklevel=3)
+
+
+__all__ = ["DESCRIPTIONS", "FIELDS", "UNITS", "DriverParams", "SensorNoise", "Trajectory",
+           "simulate"]
