@@ -1,0 +1,199 @@
+"""Command-line interface: ``fatigue-sim simulate | demo | ...``.
+
+Errors in the input print one line (``fatigue-sim: error: ...``) and exit with status 2; nothing
+half-written is left behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import math
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+
+import numpy as np
+
+from . import __version__
+
+# Modules that add subcommands: each defines ``register(subparsers) -> None`` and sets
+# ``func`` on its parsers. Listed here so that the CLI is one place; a missing module is skipped.
+PLUGINS = ("fatigue_sim.envs.cli", "fatigue_sim.identification.cli", "fatigue_sim.dataset_cli")
+
+
+class CLIError(Exception):
+    """An error to report as one line."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:  # one line, no usage dump
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _road(args: argparse.Namespace):
+    from .road import PRESET_NAMES, Road
+
+    if args.road in PRESET_NAMES:
+        return Road.preset(args.road, seed=args.road_seed)
+    if args.road.endswith(".json") or Path(args.road).exists():
+        return Road.from_json(Path(args.road))
+    raise CLIError(f"--road must be one of {', '.join(PRESET_NAMES)} or a road JSON file, "
+                   f"got {args.road!r}")
+
+
+def _vehicle(key: str):
+    from .vehicle import vehicle_variant
+
+    return vehicle_variant(int(key) if key.isdigit() else key)
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from .drivers import DriverParams, PreviewFollowerDriver
+    from .fatigue import episode_top_speed, sample_driver_params
+    from .io import write_trajectory
+    from .metrics import summary
+    from .plotting import plot_trajectories
+    from .simulate import simulate
+
+    road = _road(args)
+    veh = _vehicle(args.vehicle)
+    explicit = [args.Tp, args.Th, args.td]
+    if args.level is not None and any(x is not None for x in explicit):
+        raise CLIError("give either --level or --Tp/--Th/--td, not both")
+    if args.level is None:
+        if any(x is None for x in explicit):
+            raise CLIError("give --level, or all of --Tp, --Th and --td")
+        params = DriverParams(args.Tp, args.Th, args.td, math.radians(args.noise_deg or 0.0))
+    else:
+        kinds = {sp[2] for sp in road.section_spans()}
+        kind = "large_curvature" if kinds == {"large_curvature"} else "gentle"
+        umax = episode_top_speed(road, args.duration, args.dt, speed=args.speed)
+        sample = sample_driver_params(args.level, args.profile, kind, veh, umax, n=1,
+                                      rng=args.seed, dt=args.dt)
+        params = sample.params()[0]
+        if args.noise_deg is not None:
+            params = DriverParams(params.Tp, params.Th, params.td, math.radians(args.noise_deg))
+    driver = PreviewFollowerDriver(params, veh, form=args.form)
+    traj = simulate(road, veh, driver, speed=args.speed, duration=args.duration, dt=args.dt,
+                    seed=args.seed)
+    out = write_trajectory(traj, args.out)
+    plot = Path(args.plot) if args.plot else out.with_suffix(".png")
+    plot_trajectories(traj, plot, labels=[f"Tp={params.Tp:.2f} Th={params.Th:.2f} "
+                                          f"td={params.td:.2f}"], title=road.name)
+    m = summary(traj)
+    print(f"road {road.name}, vehicle {veh.name}, {traj.n_steps} steps of {traj.dt:g} s")
+    print(f"driver Tp={params.Tp:.3f} s Th={params.Th:.3f} s td={params.td:.3f} s "
+          f"noise={math.degrees(params.noise_std):.2f} deg")
+    print(f"RMS lateral offset {100 * float(m['rms_y']):.1f} cm, steering reversals "
+          f"{float(m['srr']):.1f}/min, max |a_y| {float(m['max_ay']):.2f} m/s^2, "
+          f"diverged {bool(m['diverged'])}")
+    print(f"wrote {out} and {plot}")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from .fatigue import LEVELS, episode_top_speed, sample_driver_params
+    from .io import write_trajectory
+    from .metrics import summary
+    from .plotting import plot_trajectories
+    from .road import Road
+    from .simulate import simulate
+    from .vehicle import VehicleParams
+
+    out_dir = Path(args.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    road = Road.preset("paper", seed=args.seed)
+    veh = VehicleParams()
+    duration = _demo_duration(road)
+    umax = episode_top_speed(road, duration)
+    drivers = []
+    for j, level in enumerate(LEVELS):
+        # per-section parameters would be the paper's design; one set per episode suffices here
+        smp = sample_driver_params(level, "average", "gentle", veh, umax, n=1,
+                                   rng=np.random.SeedSequence([args.seed, j]))
+        drivers.append(smp.params()[0])
+    traj = simulate(road, veh, drivers, duration=duration, seed=[args.seed] * len(LEVELS))
+    m = summary(traj)
+    labels = [f"{lvl}: Tp={d.Tp:.2f} Th={d.Th:.2f} td={d.td:.2f}" for lvl, d in zip(LEVELS, drivers)]
+    fig = plot_trajectories(traj, out_dir / "demo.png", labels=labels,
+                            title=f"{road.name}: one driver per fatigue level, {duration:.0f} s")
+    data = write_trajectory(traj, out_dir / "demo.parquet")
+    print(f"paper road ({road.length:.0f} m: gentle then large-curvature), default car, "
+          f"{duration:.0f} s at the road's speed profile ({traj.u.min():.1f}-{traj.u.max():.1f} m/s)")
+    print(f"{'level':<10}{'Tp [s]':>8}{'Th [s]':>8}{'td [s]':>8}{'noise [deg]':>12}"
+          f"{'RMS y [cm]':>12}{'SRR [1/min]':>13}{'max|a_y|':>10}{'diverged':>10}")
+    for i, (lvl, d) in enumerate(zip(LEVELS, drivers)):
+        print(f"{lvl:<10}{d.Tp:>8.3f}{d.Th:>8.3f}{d.td:>8.3f}{math.degrees(d.noise_std):>12.2f}"
+              f"{100 * m['rms_y'][i]:>12.1f}{m['srr'][i]:>13.1f}{m['max_ay'][i]:>10.2f}"
+              f"{bool(m['diverged'][i])!s:>10}")
+    print(f"wrote {fig} and {data}")
+    return 0
+
+
+def _demo_duration(road) -> float:
+    """Longest whole-second episode whose preview stays on the road (simulate's own check)."""
+    sched = road.speed_schedule(600.0, 0.01)
+    need = sched.s * 1.01 + 5.0 + 3.0 * np.maximum.accumulate(sched.u)
+    k = int(np.searchsorted(need, road.length)) - 1
+    return float(np.floor(sched.t[max(k, 1)]))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="fatigue-sim", description="Driver-fatigue closed-loop simulator.")
+    p.add_argument("--version", action="version", version=f"fatigue_sim {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    s = sub.add_parser("simulate", help="simulate one episode and write it to Parquet/CSV + PNG")
+    s.add_argument("--road", default="paper",
+                   help="preset (gentle, large_curvature, paper) or a road JSON file")
+    s.add_argument("--road-seed", type=int, default=0, help="seed of a preset road")
+    s.add_argument("--vehicle", default="default", help="vehicle variant name or row number")
+    s.add_argument("--level", choices=("none", "slight", "moderate"),
+                   help="sample the driver from a fatigue level")
+    s.add_argument("--profile", choices=("skilled", "average", "novice"), default="average")
+    s.add_argument("--Tp", type=float, help="preview time [s]")
+    s.add_argument("--Th", type=float, help="lag time constant [s]")
+    s.add_argument("--td", type=float, help="reaction delay [s]")
+    s.add_argument("--noise-deg", type=float, help="steering disturbance std [deg]")
+    s.add_argument("--form", choices=("neural", "correction"), default="neural")
+    s.add_argument("--speed", type=float, help="constant speed [m/s] (default: road profile)")
+    s.add_argument("--duration", type=float, default=60.0, help="[s]")
+    s.add_argument("--dt", type=float, default=0.01, help="[s]")
+    s.add_argument("--seed", type=int, default=0, help="driver-noise (and sampling) seed")
+    s.add_argument("--out", required=True, help="output .parquet or .csv")
+    s.add_argument("--plot", help="output PNG (default: next to --out)")
+    s.set_defaults(func=_cmd_simulate)
+
+    d = sub.add_parser("demo", help="the paper road driven at each fatigue level")
+    d.add_argument("--out-dir", default="demo_output")
+    d.add_argument("--seed", type=int, default=0)
+    d.set_defaults(func=_cmd_demo)
+
+    for mod in PLUGINS:
+        if importlib.util.find_spec(mod.rsplit(".", 1)[0]) is None:
+            continue
+        if importlib.util.find_spec(mod) is not None:
+            importlib.import_module(mod).register(sub)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    func: Callable[[argparse.Namespace], Any] = args.func
+    try:
+        return int(func(args) or 0)
+    except (CLIError, ValueError, OSError) as exc:
+        msg = " ".join(str(exc).split()) or type(exc).__name__
+        print(f"fatigue-sim: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("fatigue-sim: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
