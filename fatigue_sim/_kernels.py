@@ -5,9 +5,9 @@ trajectory produced by any of them follows exactly the discrete-time order of DE
 
 Conventions
 -----------
-Road tables hold knots at stations ``s = i * ds`` (``i = 0 .. n-1``): position ``RX, RY``, unit
-tangent ``RTX, RTY`` and curvature ``RK``. Several roads are concatenated; a road is addressed by its
-offset ``off`` into the arrays, its knot count ``n`` and its spacing ``ds``. Between knots the
+Road tables hold knots at stations ``s = i * ds`` (``i = 0 .. n-1``): position ``RX, RY``,
+unit tangent ``RTX, RTY`` and curvature ``RK``. Several roads are concatenated; a road is addressed
+by its offset ``off`` into the arrays, its knot count ``n`` and its spacing ``ds``. Between knots the
 centreline is the cubic Hermite interpolant of position with the exact tangents as derivatives
 (error ~ ds^4 kappa^3 / 384, about 1e-9 m at ds = 0.25 m, R = 40 m); outside the table it is
 extended along the end tangents.
@@ -315,7 +315,8 @@ def vehicle_advance(E, X, Y, psi, cpsi, spsi, v, r, dsw, u0, u1, dt):
     """Advance the vehicle by dt with dsw held; E = half_step_map(p, (u0+u1)/2, dt).
 
     (v, r) are exact for the held input at the mid-step speed; psi, X, Y are integrated with
-    Simpson's rule on the exact mid-step and end states. Returns (X, Y, psi, cos psi, sin psi, v, r).
+    Simpson's rule on the exact mid-step and end states.
+    Returns (X, Y, psi, cos psi, sin psi, v, r).
     """
     e11, e12, e21, e22, g1, g2 = E
     vm = e11 * v + e12 * r + g1 * dsw
@@ -391,32 +392,53 @@ def driver_gains(Tp, Th, td, G, T1, Ty1):
 
 
 @njit(**_JIT)
+def driver_vehicle_coeffs(dp, pv, u):
+    """(G_ay, T1, Ty1) of the driver's internal model pv at max(u, u_min)."""
+    ud = u if u > dp[DRV_UMIN] else dp[DRV_UMIN]
+    G, T1, _T2, Ty1, _Ty2 = tf_coefficients_packed(pv, ud)
+    return G, T1, Ty1
+
+
+@njit(**_JIT)
+def neural_command(Tp, Th, td, G, T1, Ty1, fp, y, ydot, yddot):
+    """Eq. 3: c = (f_p − y − T_p ẏ + (K0 − T_p²/2) ÿ) / (K0 G_ay) [rad, steering wheel]."""
+    _K0, w4, gain = driver_gains(Tp, Th, td, G, T1, Ty1)
+    return (fp - y - Tp * ydot + w4 * yddot) * gain
+
+
+@njit(**_JIT)
+def correction_command(Tp, Th, td, blend, G, T1, Ty1, fp, y, ydot, ystar_prev, dt):
+    """Eq. 2: c = (ÿ* + T_c dÿ*/dt) / G_ay with a backward difference; returns (c, ÿ*).
+
+    ``ystar_prev`` NaN means "no previous sample" (no derivative kick at k = 0).
+    """
+    ystar = 2.0 * (fp - y - Tp * ydot) / (Tp * Tp)
+    Tc = td + Th + T1 - Ty1 - blend * Tp / 3.0
+    if ystar_prev != ystar_prev:
+        ystar_prev = ystar
+    return (ystar + Tc * (ystar - ystar_prev) / dt) / G, ystar
+
+
+@njit(**_JIT)
 def driver_command(dp, pv, fp, y, ydot, yddot, u, ystar_prev, dt):
     """Step 2 of DESIGN.md §3.3: command c_k [rad, steering wheel].
 
     dp: packed driver params, pv: the driver's internal vehicle model. Returns (c, ystar) where
     ystar is the correction form's desired lateral acceleration (0 for the neural form).
     """
-    Tp = dp[DRV_TP]
-    Th = dp[DRV_TH]
-    td = dp[DRV_TD]
-    ud = u if u > dp[DRV_UMIN] else dp[DRV_UMIN]
-    G, T1, T2, Ty1, Ty2 = tf_coefficients_packed(pv, ud)
+    G, T1, Ty1 = driver_vehicle_coeffs(dp, pv, u)
     if dp[DRV_FORM] == FORM_NEURAL:
-        K0, w4, gain = driver_gains(Tp, Th, td, G, T1, Ty1)
-        return (fp - y - Tp * ydot + w4 * yddot) * gain, 0.0
-    ystar = 2.0 * (fp - y - Tp * ydot) / (Tp * Tp)
-    Tc = td + Th + T1 - Ty1 - dp[DRV_BLEND] * Tp / 3.0
-    if ystar_prev != ystar_prev:  # NaN marks "no previous sample": no derivative kick at k = 0
-        ystar_prev = ystar
-    return (ystar + Tc * (ystar - ystar_prev) / dt) / G, ystar
+        return neural_command(dp[DRV_TP], dp[DRV_TH], dp[DRV_TD], G, T1, Ty1, fp, y, ydot,
+                              yddot), 0.0
+    return correction_command(dp[DRV_TP], dp[DRV_TH], dp[DRV_TD], dp[DRV_BLEND], G, T1, Ty1,
+                              fp, y, ydot, ystar_prev, dt)
 
 
 @njit(**_JIT)
 def delayed_command(hist, k, d):
     """Step 3: c(t_k - t_d) by Catmull-Rom over the history (c_j = 0 for j < 0); d = td/dt >= 2."""
     q = k - d
-    j = int(math.floor(q))
+    j = math.floor(q)
     t = q - j
     c0 = hist[j - 1] if j - 1 >= 0 else 0.0
     c1 = hist[j] if j >= 0 else 0.0
@@ -430,12 +452,14 @@ def delayed_command(hist, k, d):
 # --------------------------------------------------------------------------------------------
 @njit(parallel=True, **_JIT)
 def closed_loop_kernel(RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS,
-                       VP, DVP, DP, U, Z, INIT, dt, dtau, max_offset,
+                       VP, DVP, DP, U, Z, INIT, dt, dtau, max_offset, max_ay, cos_max_he,
                        OS, OY, OYD, OYDD, ODSW, ODCMD, ONOISE, OX, OYY, OPSI, OV, OR, OSEC, ODIV):
     """Closed-loop episodes, one per row b, following DESIGN.md §3.3 steps 1-6.
 
     U[b] has N+1 speeds (t_0..t_N); Z[b] the N standard normals of the driver's disturbance;
     INIT[b] = (s0, y0, heading0). Outputs are (B, N); ODIV[b] = first frozen step or -1.
+    An episode diverges when |y| > max_offset, |a_y| > max_ay, the heading error exceeds
+    arccos(cos_max_he), or the state becomes non-finite.
     """
     B, N = Z.shape
     for b in prange(B):
@@ -472,7 +496,8 @@ def closed_loop_kernel(RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS,
             u = U[b, k]
             # 1. sense
             s, lat, tx, ty, cx, cy = project(RX, RY, RTX, RTY, RK, off, n, ds, X, Y, s)
-            ydot = u * (sn * tx - c * ty) + v * (c * tx + sn * ty)
+            cos_he = c * tx + sn * ty
+            ydot = u * (sn * tx - c * ty) + v * cos_he
             yddot = lateral_accel(vp, v, r, dsw_prev, u)
             # 2. decide
             fp = preview_fp(RX, RY, RTX, RTY, off, n, ds, s, u, Tp, dtau, cx, cy, tx, ty)
@@ -500,7 +525,7 @@ def closed_loop_kernel(RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS,
             elif ki > n - 1:
                 ki = n - 1
             OSEC[b, k] = RSEC[off + ki]
-            if abs(lat) > max_offset:
+            if abs(lat) > max_offset or abs(yddot) > max_ay or cos_he < cos_max_he:
                 frozen = k
                 break
             # 6. advance the vehicle with dsw held

@@ -254,7 +254,7 @@ def min_stable_preview(Th: float, td: float, u: float, vehicle: VehicleParams | 
                        method: str = "discrete", *, dt: float = 0.01,
                        pade_order: int = DEFAULT_PADE_ORDER, form: str = "neural",
                        driver_vehicle: VehicleParams | None = None,
-                       u_min: float = DRIVER_MIN_SPEED, tp_max: float = 8.0,
+                       u_min: float = DRIVER_MIN_SPEED, tp_max: float = 4.0,
                        xtol: float = 1e-6, guess: float | None = None) -> float:
     """Shortest preview time T_p,min [s] for which the closed loop is stable.
 
@@ -271,7 +271,10 @@ def min_stable_preview(Th: float, td: float, u: float, vehicle: VehicleParams | 
     dt : float
         Step of the discrete loop [s].
     tp_max : float
-        Search limit [s]; ValueError if the loop is still unstable there.
+        Search limit [s] (default 4 s, beyond the 3-s preview horizon); ValueError if the loop
+        is unstable there. At very long previews (T_p ≳ 7 s for small lags at 8 m/s) the
+        continuous loop becomes unstable again — the ÿ path turns into positive feedback with a
+        loop gain near T_y2/T_2 as (K0 − T_p²/2)/K0 → 1 — which is outside any human range.
     guess : float, optional
         A nearby boundary (e.g. from a neighbouring grid point): the search brackets it instead
         of scanning, which is about five times faster.
@@ -279,8 +282,9 @@ def min_stable_preview(Th: float, td: float, u: float, vehicle: VehicleParams | 
     Notes
     -----
     Without ``guess`` the search scans a geometric grid from 0.05 s to ``tp_max`` and brackets
-    the last unstable→stable transition; with ``guess`` it brackets the transition nearest to
-    it. For human-like parameters there is only one.
+    the last unstable→stable transition (for very small lags a narrow stable band also exists
+    at T_p ≈ 0.15 s, below an unstable one); with ``guess`` it brackets the transition nearest
+    to it and checks that the loop stays stable at 1.2-3x that preview.
     """
     vehicle = vehicle or VehicleParams()
     check_choice("method", method, METHODS)

@@ -539,12 +539,12 @@ class Road:
         seed = check_int("seed", seed, 0)
         if name == "paper":
             rng = seeding.stream(seed, seeding.ROAD)
-            a = _random_segments("gentle", 1000.0, rng)
-            b = _random_segments("large_curvature", 1400.0, rng)
+            a, heading = _random_segments("gentle", 1000.0, rng)
+            b, _ = _random_segments("large_curvature", 1400.0, rng, heading)
             segs = a + b
         else:
             length = 3000.0 if name == "gentle" else 2000.0
-            segs = _random_segments(name, length, seeding.stream(seed, seeding.ROAD))
+            segs, _ = _random_segments(name, length, seeding.stream(seed, seeding.ROAD))
         road = cls.from_segments(segs, speed_limits=speed_limits, name=f"{name}(seed={seed})")
         road._definition["preset"] = {"name": name, "seed": seed}
         return road
@@ -561,7 +561,7 @@ class Road:
         check_choice("kind", kind, SECTION_KINDS)
         length = check_scalar("length", length, 50.0, 1e6, unit="m")
         seed = check_int("seed", seed, 0)
-        segs = _random_segments(kind, length, seeding.stream(seed, seeding.ROAD))
+        segs, _ = _random_segments(kind, length, seeding.stream(seed, seeding.ROAD))
         road = cls.from_segments(segs, speed_limits=speed_limits,
                                  name=f"random({kind}, {length:g}, seed={seed})")
         road._definition["random"] = {"kind": kind, "length": length, "seed": seed}
@@ -640,7 +640,7 @@ class Road:
     def from_json(cls, source: str | os.PathLike[str]) -> Road:
         """Road from a JSON string or a path to a JSON file."""
         text = str(source)
-        if not text.lstrip().startswith("{"):
+        if not text.lstrip().startswith(("{", "[")):
             path = Path(source)
             if not path.is_file():
                 raise ValueError(f"road JSON: file not found: {path}")
@@ -886,11 +886,12 @@ _RECIPES = {
 }
 
 
-def _random_segments(kind: str, length: float, rng: np.random.Generator) -> list[Segment]:
+def _random_segments(kind: str, length: float, rng: np.random.Generator,
+                     heading: float = 0.0) -> tuple[list[Segment], float]:
+    """Random segments of one kind; returns them and the final heading (relative to +X)."""
     rec = _RECIPES[kind]
     segs: list[Segment] = [Straight(float(rng.uniform(*rec.lead_in)), kind=kind)]
     total = segs[0].length
-    heading = 0.0
     sign = 1.0 if rng.random() < 0.5 else -1.0
     while total < length:
         radius = float(rng.uniform(*rec.radius))
@@ -898,14 +899,14 @@ def _random_segments(kind: str, length: float, rng: np.random.Generator) -> list
         angle = float(rng.uniform(*rec.bend_angle))
         if not rec.alternate:
             sign = 1.0 if rng.random() < 0.5 else -1.0
-        if abs(heading + sign * angle) > rec.max_heading:
+        arc_len = max(angle * radius - lt, 5.0)  # two half-transitions turn lt * kappa in all
+        turn = (lt + arc_len) / radius
+        if abs(heading + sign * turn) > rec.max_heading:
             sign = -sign
         kap = sign / radius
-        arc_len = max(angle * radius - lt, 5.0)  # two half-transitions turn lt * kappa in all
-        bend = [Clothoid(lt, 0.0, kap, kind=kind), Arc(arc_len, kap, kind=kind),
-                Clothoid(lt, kap, 0.0, kind=kind)]
-        heading += kap * (lt + arc_len)
-        segs += bend
+        segs += [Clothoid(lt, 0.0, kap, kind=kind), Arc(arc_len, kap, kind=kind),
+                 Clothoid(lt, kap, 0.0, kind=kind)]
+        heading += sign * turn
         total += 2 * lt + arc_len
         if rng.random() < rec.straight_probability:
             st = float(rng.uniform(*rec.straight))
@@ -913,7 +914,7 @@ def _random_segments(kind: str, length: float, rng: np.random.Generator) -> list
             total += st
         if rec.alternate:
             sign = -sign
-    return _trim(segs, length)
+    return _trim(segs, length), heading
 
 
 def _trim(segs: list[Segment], length: float) -> list[Segment]:

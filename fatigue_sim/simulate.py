@@ -79,9 +79,10 @@ class Trajectory:
 
     Per-step fields (see :data:`FIELDS`, :data:`UNITS`): ``t, s, u, y, ydot, yddot, delta_sw,
     delta_cmd, noise, X, Y, psi, v, r, section``; row k is the state sensed at t_k and the
-    steering applied on [t_k, t_k+1). ``diverged`` flags episodes whose |y| exceeded
-    ``max_offset`` (or whose state became non-finite); from ``diverged_at`` (step index, −1 if
-    none) on, every field holds its value at that step — never NaN.
+    steering applied on [t_k, t_k+1). ``diverged`` flags episodes whose |y|, |a_y| or heading
+    error exceeded its limit (or whose state became non-finite); from ``diverged_at`` (step index, −1 if
+    none) on, every field holds its value at that step — never NaN. The criteria are set by
+    ``simulate(max_offset=, max_lateral_accel=, max_heading_error=)``.
     """
 
     t: np.ndarray
@@ -201,7 +202,8 @@ def simulate(road: Road | Sequence[Road], vehicle: VehicleParams | Sequence[Vehi
              dt: float = 0.01, seed: Any = 0, *, preview: PreviewGrid | None = None,
              s0: float | Sequence[float] = 0.0, y0: float | Sequence[float] = 0.0,
              heading0: float | Sequence[float] = 0.0, sensor_noise: SensorNoise | None = None,
-             max_offset: float = 5.0) -> Trajectory:
+             max_offset: float = 5.0, max_lateral_accel: float = 15.0,
+             max_heading_error: float = math.pi / 2) -> Trajectory:
     """Simulate the closed loop for one episode or a batch.
 
     Parameters
@@ -231,6 +233,11 @@ def simulate(road: Road | Sequence[Road], vehicle: VehicleParams | Sequence[Vehi
         Noise on the recorded y, ẏ, ÿ, δ_sw (its own random stream).
     max_offset : float
         |y| [m] beyond which an episode counts as diverged and is frozen.
+    max_lateral_accel : float
+        |a_y| [m/s²] beyond which an episode counts as diverged (the linear tyre is long invalid;
+        an unstable loop can oscillate with |y| < 5 m and |a_y| in the hundreds).
+    max_heading_error : float
+        |ψ − ψ_r| [rad] beyond which an episode counts as diverged.
 
     Returns
     -------
@@ -248,6 +255,10 @@ def simulate(road: Road | Sequence[Road], vehicle: VehicleParams | Sequence[Vehi
     if n < 1:
         raise ValueError(f"duration must be at least one step (dt = {dt:g} s), got {duration:g}")
     max_offset = check_scalar("max_offset", max_offset, 0.0, 100.0, lo_open=True, unit="m")
+    max_ay = check_scalar("max_lateral_accel", max_lateral_accel, 0.0, 1e6, lo_open=True,
+                          unit="m/s^2")
+    max_he = check_scalar("max_heading_error", max_heading_error, 0.0, math.pi, lo_open=True,
+                          unit="rad")
     if sensor_noise is not None and not isinstance(sensor_noise, SensorNoise):
         raise ValueError("sensor_noise must be a SensorNoise")
 
@@ -325,7 +336,7 @@ def simulate(road: Road | Sequence[Road], vehicle: VehicleParams | Sequence[Vehi
     sec = np.empty((B, n), dtype=np.int8)
     div = np.empty(B, dtype=np.int64)
     K.closed_loop_kernel(RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS, VP, DVP, DP, U, Z, INIT,
-                         dt, preview.dtau, max_offset,
+                         dt, preview.dtau, max_offset, max_ay, math.cos(max_he),
                          out["s"], out["y"], out["ydot"], out["yddot"], out["delta_sw"],
                          out["delta_cmd"], out["noise"], out["X"], out["Y"], out["psi"],
                          out["v"], out["r"], sec, div)
