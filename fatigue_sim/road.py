@@ -808,6 +808,9 @@ class Road:
         the speed. Speed is exogenous (the paper models steering only): it depends on time, not
         on where the car actually is.
         """
+        dt = check_scalar("dt", dt, 0.0, 1.0, lo_open=True, unit="s")
+        duration = check_scalar("duration", duration, 0.0, 1e5, lo_open=True, unit="s")
+        s0 = check_scalar("s0", s0, 0.0, self.length, unit="m")
         n = int(round(duration / dt))
         s_knots = np.linspace(0.0, self.length, self._n)
         u_knots = np.sqrt(self._speed_sq())
