@@ -6,11 +6,11 @@ trajectory produced by any of them follows exactly the discrete-time order of DE
 Conventions
 -----------
 Road tables hold knots at stations ``s = i * ds`` (``i = 0 .. n-1``): position ``RX, RY``,
-unit tangent ``RTX, RTY`` and curvature ``RK``. Several roads are concatenated; a road is addressed
-by its offset ``off`` into the arrays, its knot count ``n`` and its spacing ``ds``. Between knots the
-centreline is the cubic Hermite interpolant of position with the exact tangents as derivatives
-(error ~ ds^4 kappa^3 / 384, about 1e-9 m at ds = 0.25 m, R = 40 m); outside the table it is
-extended along the end tangents.
+unit tangent ``RTX, RTY`` and curvature ``RK``. Several roads are concatenated; a road is
+addressed by its offset ``off`` into the arrays, its knot count ``n`` and its spacing ``ds``.
+Between knots the centreline is the cubic Hermite interpolant of position with the exact
+tangents as derivatives (error ~ ds^4 kappa^3 / 384, about 1e-9 m at ds = 0.25 m, R = 40 m);
+outside the table it is extended along the end tangents.
 
 Vehicle parameters are packed as ``(m, Iz, a, b, k1, k2, i)``. Driver parameters are packed as
 ``(Tp, Th, td, noise_std, form, blend, u_min)`` with ``form`` 0 = neural (eq. 3), 1 = correction
@@ -115,8 +115,8 @@ def road_curvature(RK, off, n, ds, s):
 def road_frame(RX, RY, RTX, RTY, off, n, ds, s):
     """Centreline point and unit tangent at s: the sensing frame of DESIGN.md §3.3."""
     cx, cy, tx, ty = road_eval(RX, RY, RTX, RTY, off, n, ds, s)
-    nrm = math.sqrt(tx * tx + ty * ty)
-    return cx, cy, tx / nrm, ty / nrm
+    inv = 1.0 / math.sqrt(tx * tx + ty * ty)
+    return cx, cy, tx * inv, ty * inv
 
 
 @njit(**_JIT)
@@ -342,6 +342,26 @@ def vehicle_advance(E, X, Y, psi, cpsi, spsi, v, r, dsw, u0, u1, dt):
 
 
 @njit(parallel=True, **_JIT)
+def speed_maps(VP, U, dt, out):
+    """out[g, k] = half_step_map(VP[g], (U[g, k] + U[g, k+1]) / 2, dt) for k = 0..N-1.
+
+    Episodes that share a car and a speed series share these maps (the closed-loop kernel takes
+    an index into them), so the matrix exponential is computed once per group, not per episode.
+    """
+    G, N = out.shape[0], out.shape[1]
+    for g in prange(G):
+        um_last = -1.0
+        E = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        for k in range(N):
+            um = 0.5 * (U[g, k] + U[g, k + 1])
+            if um != um_last:
+                E = half_step_map(VP[g], um, dt)
+                um_last = um
+            for j in range(6):
+                out[g, k, j] = E[j]
+
+
+@njit(parallel=True, **_JIT)
 def open_loop_kernel(P, DSW, U, X0, dt, OX, OY, OPSI, OV, OR, OAY):
     """Batched open-loop integration: steering DSW[b, k] held on [t_k, t_k+1); U has N+1 columns.
 
@@ -452,11 +472,14 @@ def delayed_command(hist, k, d):
 # --------------------------------------------------------------------------------------------
 @njit(parallel=True, **_JIT)
 def closed_loop_kernel(RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS,
-                       VP, DVP, DP, U, Z, INIT, dt, dtau, max_offset, max_ay, cos_max_he,
+                       VP, DVP, DP, U, EMAP, EIDX, Z, INIT, dt, dtau, max_offset, max_ay,
+                       cos_max_he,
                        OS, OY, OYD, OYDD, ODSW, ODCMD, ONOISE, OX, OYY, OPSI, OV, OR, OSEC, ODIV):
     """Closed-loop episodes, one per row b, following DESIGN.md §3.3 steps 1-6.
 
-    U[b] has N+1 speeds (t_0..t_N); Z[b] the N standard normals of the driver's disturbance;
+    U[b] has N+1 speeds (t_0..t_N); EMAP[EIDX[b]] the vehicle's per-step maps (speed_maps);
+    Z[b] the N standard normals of the driver's disturbance (overwritten by the noise n_k when
+    ONOISE is Z);
     INIT[b] = (s0, y0, heading0). Outputs are (B, N); ODIV[b] = first frozen step or -1.
     An episode diverges when |y| > max_offset, |a_y| > max_ay, the heading error exceeds
     arccos(cos_max_he), or the state becomes non-finite.
@@ -488,8 +511,7 @@ def closed_loop_kernel(RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS,
         delta = 0.0
         dsw_prev = 0.0
         ystar_prev = np.nan
-        um_last = -1.0
-        E = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        emap = EMAP[EIDX[b]]
         ODIV[b] = -1
         frozen = -1
         for k in range(N):
@@ -530,10 +552,7 @@ def closed_loop_kernel(RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS,
                 break
             # 6. advance the vehicle with dsw held
             u1 = U[b, k + 1]
-            um = 0.5 * (u + u1)
-            if um != um_last:
-                E = half_step_map(vp, um, dt)
-                um_last = um
+            E = (emap[k, 0], emap[k, 1], emap[k, 2], emap[k, 3], emap[k, 4], emap[k, 5])
             Xn, Yn, psin, cn, snn, vn, rn = vehicle_advance(E, X, Y, psi, c, sn, v, r, dsw,
                                                             u, u1, dt)
             if not (math.isfinite(Xn) and math.isfinite(Yn) and math.isfinite(psin)

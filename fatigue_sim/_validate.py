@@ -31,7 +31,7 @@ def check_scalar(
     hi_open: bool = False,
     unit: str = "",
 ) -> float:
-    """Return ``value`` as a finite float inside the interval, else raise ValueError naming ``name``."""
+    """Return ``value`` as a finite float in the interval, else raise ValueError naming ``name``."""
     rng = _interval(lo, hi, lo_open, hi_open)
     suffix = f" {unit}" if unit else ""
     if isinstance(value, bool):

@@ -54,7 +54,7 @@ def _loop(Tp: float, Th: float, td: float, u: float, vehicle: VehicleParams,
           driver_vehicle: VehicleParams | None, u_min: float, blend: float) -> _Loop:
     dv = driver_vehicle or vehicle
     Gd, T1, _, Ty1, _ = dv.tf(max(u, u_min))
-    K0, w4, gain = K.driver_gains(Tp, Th, td, Gd, T1, Ty1)
+    _K0, w4, gain = K.driver_gains(Tp, Th, td, Gd, T1, Ty1)
     Tc = td + Th + T1 - Ty1 - blend * Tp / 3.0
     return _Loop(u=u, gain=gain, w4=w4, Tc=Tc, Gd=Gd, vehicle=vehicle.packed())
 

@@ -117,12 +117,14 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         drivers.append(smp.params()[0])
     traj = simulate(road, veh, drivers, duration=duration, seed=[args.seed] * len(LEVELS))
     m = summary(traj)
-    labels = [f"{lvl}: Tp={d.Tp:.2f} Th={d.Th:.2f} td={d.td:.2f}" for lvl, d in zip(LEVELS, drivers)]
+    labels = [f"{lvl}: Tp={d.Tp:.2f} Th={d.Th:.2f} td={d.td:.2f}"
+              for lvl, d in zip(LEVELS, drivers)]
     fig = plot_trajectories(traj, out_dir / "demo.png", labels=labels,
                             title=f"{road.name}: one driver per fatigue level, {duration:.0f} s")
     data = write_trajectory(traj, out_dir / "demo.parquet")
     print(f"paper road ({road.length:.0f} m: gentle then large-curvature), default car, "
-          f"{duration:.0f} s at the road's speed profile ({traj.u.min():.1f}-{traj.u.max():.1f} m/s)")
+          f"{duration:.0f} s at the road's speed profile "
+          f"({traj.u.min():.1f}-{traj.u.max():.1f} m/s)")
     print(f"{'level':<10}{'Tp [s]':>8}{'Th [s]':>8}{'td [s]':>8}{'noise [deg]':>12}"
           f"{'RMS y [cm]':>12}{'SRR [1/min]':>13}{'max|a_y|':>10}{'diverged':>10}")
     for i, (lvl, d) in enumerate(zip(LEVELS, drivers)):

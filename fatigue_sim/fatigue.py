@@ -1,9 +1,9 @@
 """Fatigue levels and driver profiles: synthetic ground-truth driver parameters (DESIGN.md §3.4).
 
 Per episode, T_h and t_d come from truncated normals and the preview time is drawn as a
-*stability margin* over the loop's limit, T_p = m · T_p,min(T_h, t_d, u_max, vehicle), with u_max the
-episode's top speed: drivers need a longer preview when their lags are longer, and fatigue erodes
-the margin (a less damped, more oscillatory loop).
+*stability margin* over the loop's limit, T_p = m · T_p,min(T_h, t_d, u_max, vehicle), with u_max
+the episode's top speed: drivers need a longer preview when their lags are longer, and fatigue
+erodes the margin (a less damped, more oscillatory loop).
 
 Order of one draw: level draw → driver-profile shift → road effect (large-curvature roads: margin
 × 0.9, t_d + 0.03 s) → truncation (T_h ∈ [0.05, 0.30] s, t_d ∈ [0.05, 0.60] s) and margin floor

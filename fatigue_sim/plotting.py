@@ -9,10 +9,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from .simulate import Trajectory  # noqa: E402
+from .simulate import Trajectory
 
 
 def plot_trajectories(trajs: Sequence[Trajectory] | Trajectory, path: str | os.PathLike[str],

@@ -648,7 +648,8 @@ class Road:
         try:
             d = json.loads(text)
         except json.JSONDecodeError as exc:
-            raise ValueError(f"road JSON: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+            raise ValueError(f"road JSON: not valid JSON ({exc.msg} at line {exc.lineno})"
+                             ) from None
         return cls.from_dict(d)
 
     def __eq__(self, other: object) -> bool:
@@ -671,7 +672,7 @@ class Road:
         return self._n
 
     def position(self, s: Any) -> tuple[np.ndarray, np.ndarray]:
-        """Centreline position (x, y) [m] at stations ``s`` [m] (extended straight beyond the ends)."""
+        """Centreline position (x, y) [m] at stations ``s`` [m] (straight beyond the ends)."""
         x, y, _, _ = self._eval_fast(s)
         return x, y
 
@@ -754,7 +755,7 @@ class Road:
             raise ValueError(f"road must not self-intersect (near s = {s_a:.1f} m and "
                              f"s = {s_b:.1f} m)")
 
-    # ---- speed ------------------------------------------------------------------------------------
+    # ---- speed -------------------------------------------------------------------------------
     def _speed_sq(self) -> np.ndarray:
         if self._w is None:
             lim = self.speed_limits
@@ -784,7 +785,8 @@ class Road:
         q = np.clip(s / self.ds, 0.0, self._n - 1)
         return np.sqrt(np.interp(q, np.arange(self._n), self._speed_sq()))
 
-    def lateral_accel_violations(self, speed: float | None = None) -> list[tuple[float, float, str]]:
+    def lateral_accel_violations(self, speed: float | None = None
+                                 ) -> list[tuple[float, float, str]]:
         """Spans (s_start, s_end, kind) where u²|κ| exceeds a_lat_max.
 
         ``speed=None`` checks the default profile, a number checks that constant speed.

@@ -62,6 +62,7 @@ def episode_seeds(seed: SeedLike | Sequence[SeedLike], n: int) -> list[np.random
     # Spelled out rather than ``root.spawn(n)`` so that a caller's SeedSequence is not mutated
     # (spawn advances its child counter) and the same call always gives the same children.
     return [
-        np.random.SeedSequence(root.entropy, spawn_key=(*root.spawn_key, i), pool_size=root.pool_size)
+        np.random.SeedSequence(root.entropy, spawn_key=(*root.spawn_key, i),
+                               pool_size=root.pool_size)
         for i in range(n)
     ]

@@ -80,9 +80,9 @@ class Trajectory:
     Per-step fields (see :data:`FIELDS`, :data:`UNITS`): ``t, s, u, y, ydot, yddot, delta_sw,
     delta_cmd, noise, X, Y, psi, v, r, section``; row k is the state sensed at t_k and the
     steering applied on [t_k, t_k+1). ``diverged`` flags episodes whose |y|, |a_y| or heading
-    error exceeded its limit (or whose state became non-finite); from ``diverged_at`` (step index, −1 if
-    none) on, every field holds its value at that step — never NaN. The criteria are set by
-    ``simulate(max_offset=, max_lateral_accel=, max_heading_error=)``.
+    error exceeded its limit (or whose state became non-finite); from ``diverged_at`` (step
+    index, −1 if none) on, every field holds its value at that step — never NaN. The criteria
+    are set by ``simulate(max_offset=, max_lateral_accel=, max_heading_error=)``.
     """
 
     t: np.ndarray
@@ -319,23 +319,35 @@ def simulate(road: Road | Sequence[Road], vehicle: VehicleParams | Sequence[Vehi
         if speeds[b] is not None and np.ndim(speeds[b]) == 0:
             _warn_lateral_accel(roads[b], float(U[b, 0]), s0s[b], U[b], dt, preview)
 
-    # ---- noise ---------------------------------------------------------------------------------
-    Z = np.zeros((B, n))
+    # ---- noise: Z holds the standard normals, the kernel overwrites them with n_k -------------
+    noise = np.zeros((B, n))
     for b, (ss, d) in enumerate(zip(seeds, drivers)):
         if d.params.noise_std > 0.0:
-            Z[b] = np.random.default_rng(ss).standard_normal(n)
+            np.random.default_rng(ss).standard_normal(n, out=noise[b])
+
+    # ---- vehicle maps, shared by the episodes with the same car and speed series ------------
+    VP = np.stack([v.packed() for v in vehicles])
+    groups: dict[bytes, int] = {}
+    eidx = np.empty(B, dtype=np.int64)
+    for b in range(B):
+        key = VP[b].tobytes() + U[b].tobytes()
+        eidx[b] = groups.setdefault(key, len(groups))
+    first = np.unique(eidx, return_index=True)[1]
+    emap = np.empty((len(groups), n, 6))
+    K.speed_maps(VP[first], U[first], dt, emap)
 
     # ---- kernel --------------------------------------------------------------------------------
     RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS = pack_roads(roads)
-    VP = np.stack([v.packed() for v in vehicles])
     DVP = np.stack([d.internal_vehicle(v).packed() for d, v in zip(drivers, vehicles)])
     DP = np.stack([d.packed() for d in drivers])
     INIT = np.array([s0s, y0s, h0s], dtype=float).T.copy()
     out = {name: np.empty((B, n)) for name in ("s", "y", "ydot", "yddot", "delta_sw",
-                                               "delta_cmd", "noise", "X", "Y", "psi", "v", "r")}
+                                               "delta_cmd", "X", "Y", "psi", "v", "r")}
+    out["noise"] = noise
     sec = np.empty((B, n), dtype=np.int8)
     div = np.empty(B, dtype=np.int64)
-    K.closed_loop_kernel(RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS, VP, DVP, DP, U, Z, INIT,
+    K.closed_loop_kernel(RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS, VP, DVP, DP, U, emap, eidx,
+                         noise, INIT,
                          dt, preview.dtau, max_offset, max_ay, math.cos(max_he),
                          out["s"], out["y"], out["ydot"], out["yddot"], out["delta_sw"],
                          out["delta_cmd"], out["noise"], out["X"], out["Y"], out["psi"],

@@ -113,7 +113,8 @@ class VehicleParams:
         if u_max >= uc:
             raise ValueError(
                 f"vehicle {self.name!r} oversteers (K = {self.stability_factor:.3g} s^2/m^2) with "
-                f"critical speed {uc:.2f} m/s; {name} must stay below it, got up to {u_max:.2f} m/s")
+                f"critical speed {uc:.2f} m/s; {name} must stay below it, got up to "
+                f"{u_max:.2f} m/s")
 
     # ---- transfer functions ----------------------------------------------------------------
     def tf(self, u: Any) -> TFCoefficients:
@@ -130,7 +131,8 @@ class VehicleParams:
         G, T1, T2, Ty1, Ty2 = self.tf(float(u))
         return control.tf([G * Ty2, G * Ty1, G], [T2, T1, 1.0])
 
-    def state_space_matrices(self, u: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def state_space_matrices(self, u: float
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(A, B, C, D) of x = (v, r), input δ_sw [rad], outputs (a_y, r, v) at speed ``u``."""
         u = float(_check_speed_arg(u))
         a11, a12, a21, a22, b1, b2 = K.vehicle_A(self.packed(), u)

@@ -34,7 +34,7 @@ def test_characteristic_equation(Tp, Th, td, u):
     np.testing.assert_allclose(poles, roots, rtol=1e-6)
     # DESIGN.md form: [1 + Tp s + (Tp²/2 - K0) s²](1 + Ty1 s + Ty2 s²) e^{-td s}
     #                 + K0 s² (1 + Th s)(1 + T1 s + T2 s²) = 0, checked at a root with Padé
-    G, T1, T2, Ty1, Ty2 = CAR.tf(u)
+    _G, T1, T2, Ty1, Ty2 = CAR.tf(u)
     K0 = Tp**3 / (6 * (Th + td + T1 - Ty1))
     n, d = control.pade(td, 6)
     for s in roots[:3]:

@@ -69,7 +69,7 @@ def _continuous_model(veh, u_of_t, dsw_of_t):
     p = veh
 
     def rhs(t, x):
-        X, Y, psi, v, r = x
+        _X, _Y, psi, v, r = x
         u = u_of_t(t)
         d = dsw_of_t(t) / p.i
         vdot = ((p.k1 + p.k2) * v / u + (p.a * p.k1 - p.b * p.k2) * r / u - p.k1 * d) / p.m - u * r
