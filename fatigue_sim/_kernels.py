@@ -480,7 +480,9 @@ def closed_loop_kernel(RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS,
     U[b] has N+1 speeds (t_0..t_N); EMAP[EIDX[b]] the vehicle's per-step maps (speed_maps);
     Z[b] the N standard normals of the driver's disturbance (overwritten by the noise n_k when
     ONOISE is Z);
-    INIT[b] = (s0, y0, heading0). Outputs are (B, N); ODIV[b] = first frozen step or -1.
+    INIT[b] = (s0, y0, heading0). DP[b, kind] are the driver parameters on sections of each kind
+    (equal rows for a single driver); the kind at s_k selects them at step k, while the command
+    history and the lag state carry over. Outputs are (B, N); ODIV[b] = first frozen step or -1.
     An episode diverges when |y| > max_offset, |a_y| > max_ay, the heading error exceeds
     arccos(cos_max_he), or the state becomes non-finite.
     """
@@ -491,12 +493,7 @@ def closed_loop_kernel(RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS,
         ds = RDS[b]
         vp = VP[b]
         dvp = DVP[b]
-        dp = DP[b]
-        Tp = dp[DRV_TP]
-        Th = dp[DRV_TH]
-        d = dp[DRV_TD] / dt
-        sig = dp[DRV_NOISE]
-        alpha = math.exp(-dt / Th)
+        alphas = (math.exp(-dt / DP[b, 0, DRV_TH]), math.exp(-dt / DP[b, 1, DRV_TH]))
         hist = np.zeros(N)
         # initial state: on the road at s0, offset y0, heading error heading0, v = r = 0
         s = INIT[b, 0]
@@ -521,13 +518,21 @@ def closed_loop_kernel(RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS,
             cos_he = c * tx + sn * ty
             ydot = u * (sn * tx - c * ty) + v * cos_he
             yddot = lateral_accel(vp, v, r, dsw_prev, u)
+            ki = int(s / ds)
+            if ki < 0:
+                ki = 0
+            elif ki > n - 1:
+                ki = n - 1
+            sec = RSEC[off + ki]
+            dp = DP[b, sec]
             # 2. decide
-            fp = preview_fp(RX, RY, RTX, RTY, off, n, ds, s, u, Tp, dtau, cx, cy, tx, ty)
+            fp = preview_fp(RX, RY, RTX, RTY, off, n, ds, s, u, dp[DRV_TP], dtau, cx, cy, tx, ty)
             ck, ystar_prev = driver_command(dp, dvp, fp, lat, ydot, yddot, u, ystar_prev, dt)
             hist[k] = ck
             # 3. delay, 4. lag, 5. disturbance
-            delta = alpha * delta + (1.0 - alpha) * delayed_command(hist, k, d)
-            noise = sig * Z[b, k]
+            alpha = alphas[sec]
+            delta = alpha * delta + (1.0 - alpha) * delayed_command(hist, k, dp[DRV_TD] / dt)
+            noise = dp[DRV_NOISE] * Z[b, k]
             dsw = delta + noise
             OS[b, k] = s
             OY[b, k] = lat
@@ -541,12 +546,7 @@ def closed_loop_kernel(RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS,
             OPSI[b, k] = psi
             OV[b, k] = v
             OR[b, k] = r
-            ki = int(s / ds)
-            if ki < 0:
-                ki = 0
-            elif ki > n - 1:
-                ki = n - 1
-            OSEC[b, k] = RSEC[off + ki]
+            OSEC[b, k] = sec
             if abs(lat) > max_offset or abs(yddot) > max_ay or cos_he < cos_max_he:
                 frozen = k
                 break

@@ -95,11 +95,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from .fatigue import LEVELS, episode_top_speed, sample_driver_params
+    from .drivers import SectionDrivers
+    from .fatigue import LEVELS, sample_section_driver_params
     from .io import write_trajectory
     from .metrics import summary
     from .plotting import plot_trajectories
-    from .road import Road
+    from .road import GENTLE, Road
     from .simulate import simulate
     from .vehicle import VehicleParams
 
@@ -108,30 +109,38 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     road = Road.preset("paper", seed=args.seed)
     veh = VehicleParams()
     duration = _demo_duration(road)
-    umax = episode_top_speed(road, duration)
-    drivers = []
+    sched = road.speed_schedule(duration, 0.01)
+    kind = road.section(np.minimum(sched.s, road.length))
+    u_max = (float(sched.u[kind == GENTLE].max()), float(sched.u[kind != GENTLE].max()))
+    drivers, pairs = [], []
     for j, level in enumerate(LEVELS):
-        # per-section parameters would be the paper's design; one set per episode suffices here
-        smp = sample_driver_params(level, "average", "gentle", veh, umax, n=1,
-                                   rng=np.random.SeedSequence([args.seed, j]))
-        drivers.append(smp.params()[0])
+        # one driver per level; its parameters switch at the section boundary (DESIGN.md §3.4)
+        g, lc = sample_section_driver_params(level, "average", veh, u_max, n=1,
+                                             rng=np.random.SeedSequence([args.seed, j]))
+        pair = (g.params()[0], lc.params()[0])
+        pairs.append(pair)
+        drivers.append(SectionDrivers(*pair))
     traj = simulate(road, veh, drivers, duration=duration, seed=[args.seed] * len(LEVELS))
     m = summary(traj)
-    labels = [f"{lvl}: Tp={d.Tp:.2f} Th={d.Th:.2f} td={d.td:.2f}"
-              for lvl, d in zip(LEVELS, drivers)]
+    labels = [f"{lvl}: Tp={g.Tp:.2f}/{c.Tp:.2f} td={g.td:.2f}/{c.td:.2f}"
+              for lvl, (g, c) in zip(LEVELS, pairs)]
     fig = plot_trajectories(traj, out_dir / "demo.png", labels=labels,
-                            title=f"{road.name}: one driver per fatigue level, {duration:.0f} s")
+                            title=f"{road.name}: one driver per fatigue level, {duration:.0f} s "
+                                  f"(parameters gentle/large-curvature)")
     data = write_trajectory(traj, out_dir / "demo.parquet")
     print(f"paper road ({road.length:.0f} m: gentle then large-curvature), default car, "
           f"{duration:.0f} s at the road's speed profile "
-          f"({traj.u.min():.1f}-{traj.u.max():.1f} m/s)")
-    print(f"{'level':<10}{'Tp [s]':>8}{'Th [s]':>8}{'td [s]':>8}{'noise [deg]':>12}"
-          f"{'RMS y [cm]':>12}{'SRR [1/min]':>13}{'max|a_y|':>10}{'diverged':>10}")
-    for i, (lvl, d) in enumerate(zip(LEVELS, drivers)):
-        print(f"{lvl:<10}{d.Tp:>8.3f}{d.Th:>8.3f}{d.td:>8.3f}{math.degrees(d.noise_std):>12.2f}"
-              f"{100 * m['rms_y'][i]:>12.1f}{m['srr'][i]:>13.1f}{m['max_ay'][i]:>10.2f}"
-              f"{bool(m['diverged'][i])!s:>10}")
-    print(f"wrote {fig} and {data}")
+          f"({traj.u.min():.1f}-{traj.u.max():.1f} m/s); parameters per section")
+    print(f"{'level':<10}{'section':<17}{'Tp [s]':>7}{'Th [s]':>7}{'td [s]':>7}"
+          f"{'noise[deg]':>11}{'RMS y [cm]':>11}{'SRR [1/min]':>12}{'max|a_y|':>9}")
+    for i, (lvl, pair) in enumerate(zip(LEVELS, pairs)):
+        for kind_code, (name, d) in enumerate(zip(("gentle", "large_curvature"), pair)):
+            sel = traj.section[i] == kind_code
+            rms = 100 * float(np.sqrt(np.mean(traj.y[i][sel & (traj.t[i] >= 2.0)] ** 2)))
+            tail = (f"{m['srr'][i]:>12.1f}{m['max_ay'][i]:>9.2f}" if kind_code == 0 else "")
+            print(f"{lvl if kind_code == 0 else '':<10}{name:<17}{d.Tp:>7.3f}{d.Th:>7.3f}"
+                  f"{d.td:>7.3f}{math.degrees(d.noise_std):>11.2f}{rms:>11.1f}{tail}")
+    print(f"diverged: {[bool(x) for x in m['diverged']]}; wrote {fig} and {data}")
     return 0
 
 

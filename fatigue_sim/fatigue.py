@@ -189,20 +189,60 @@ def sample_driver_params(level: str, profile: str = "average", road_kind: str = 
     """
     model = model or FatigueModel()
     vehicle = vehicle or VehicleParams()
-    lev = model.level(level)
-    prof = model.profile(profile)
     check_choice("road_kind", road_kind, SECTION_KINDS)
     u_max = check_scalar("u_max", u_max, 8.0, 40.0, unit="m/s")
+    return _sample(level, profile, (road_kind,), (u_max,), vehicle, n, rng, dt, preview,
+                   model)[0]
+
+
+def sample_section_driver_params(level: str, profile: str = "average",
+                                 vehicle: VehicleParams | None = None,
+                                 u_max: tuple[float, float] = (30.0, 20.0), n: int = 1,
+                                 rng: Any = 0, *, dt: float = REFERENCE_DT,
+                                 preview: PreviewGrid | None = None,
+                                 model: FatigueModel | None = None
+                                 ) -> tuple[FatigueSample, FatigueSample]:
+    """Per-section parameters of ``n`` drivers for a road with both section kinds.
+
+    Each driver is one level draw and one profile; the road effect is applied to that same draw
+    on each kind (DESIGN.md §3.4 order), with T_p,min at that section's top speed. A draw is
+    accepted when both sections pass; both samples carry the same redraw counts.
+
+    Parameters
+    ----------
+    u_max : (float, float)
+        Top speed [m/s] on the gentle and on the large-curvature sections.
+
+    Returns
+    -------
+    (gentle, large_curvature) : FatigueSample, FatigueSample
+        Row i of both is driver i; ``SectionDrivers(g.params()[i], lc.params()[i])``.
+    """
+    model = model or FatigueModel()
+    vehicle = vehicle or VehicleParams()
+    if len(u_max) != 2:
+        raise ValueError("u_max must be (gentle, large_curvature) top speeds")
+    um = tuple(check_scalar(f"u_max[{k}]", u, 8.0, 40.0, unit="m/s")
+               for k, u in zip(SECTION_KINDS, u_max))
+    g, lc = _sample(level, profile, SECTION_KINDS, um, vehicle, n, rng, dt, preview, model)
+    return g, lc
+
+
+def _sample(level: str, profile: str, kinds: tuple[str, ...], u_maxes: tuple[float, ...],
+            vehicle: VehicleParams, n: Any, rng: Any, dt: Any, preview: PreviewGrid | None,
+            model: FatigueModel) -> list[FatigueSample]:
+    lev = model.level(level)
+    prof = model.profile(profile)
     n = check_int("n", n, 0, 10_000_000)
     dt = check_scalar("dt", dt, 0.0, 0.025, lo_open=True, unit="s")
     preview = preview or PreviewGrid()
     gen = rng if isinstance(rng, np.random.Generator) else seeding.stream(rng, seeding.PARAMETERS)
     table = min_stable_preview_table(vehicle, dt)
-    lc = road_kind == "large_curvature"
     tp_lo, tp_hi = preview.tp_range
     noise = math.radians(lev.noise_deg * prof.noise_factor) * math.sqrt(REFERENCE_DT / dt)
 
-    out: dict[str, list[np.ndarray]] = {k: [] for k in ("Tp", "Th", "td", "margin", "tp_min")}
+    keys = ("Tp", "Th", "td", "margin", "tp_min")
+    out: list[dict[str, list[np.ndarray]]] = [{k: [] for k in keys} for _ in kinds]
     redraws: list[np.ndarray] = []
     reasons = {"Th_bounds": 0, "td_bounds": 0, "margin_floor": 0, "preview_grid": 0}
     pending = 0
@@ -210,21 +250,29 @@ def sample_driver_params(level: str, profile: str = "average", road_kind: str = 
     chunk = max(16, int(1.3 * n))
     while accepted < n:
         z = gen.standard_normal((chunk, 3))  # columns: margin, Th, td (in that order, per draw)
-        m = lev.margin_mean + lev.margin_sd * z[:, 0] + prof.margin
+        m0 = lev.margin_mean + lev.margin_sd * z[:, 0] + prof.margin
         Th = lev.Th_mean + lev.Th_sd * z[:, 1] + prof.Th
-        td = lev.td_mean + lev.td_sd * z[:, 2] + prof.td
-        if lc:
-            m = m * model.large_curvature_margin_factor
-            td = td + model.large_curvature_td_shift
+        td0 = lev.td_mean + lev.td_sd * z[:, 2] + prof.td
         ok_th = (Th >= model.Th_bounds[0]) & (Th <= model.Th_bounds[1])
-        ok_td = (td >= model.td_bounds[0]) & (td <= model.td_bounds[1])
-        ok_m = m >= model.margin_floor
+        ok_td = np.ones(chunk, bool)
+        ok_m = np.ones(chunk, bool)
+        per_kind = []
+        for kind in kinds:  # the road effect, applied to the same draw on each kind
+            lc = kind == "large_curvature"
+            m = m0 * model.large_curvature_margin_factor if lc else m0
+            td = td0 + model.large_curvature_td_shift if lc else td0
+            ok_td &= (td >= model.td_bounds[0]) & (td <= model.td_bounds[1])
+            ok_m &= m >= model.margin_floor
+            per_kind.append((m, td))
         ok = ok_th & ok_td & ok_m
-        tpm = np.full(chunk, np.nan)
-        if ok.any():
-            tpm[ok] = table(Th[ok], td[ok], np.full(int(ok.sum()), u_max))
-        Tp = m * tpm
-        ok_tp = ok & (Tp >= tp_lo) & (Tp <= tp_hi)
+        ok_tp = ok.copy()
+        tpms = []
+        for (m, td), u_max in zip(per_kind, u_maxes):
+            tpm = np.full(chunk, np.nan)
+            if ok.any():
+                tpm[ok] = table(Th[ok], td[ok], np.full(int(ok.sum()), u_max))
+            tpms.append(tpm)
+            ok_tp &= (m * tpm >= tp_lo) & (m * tpm <= tp_hi)
         acc = np.flatnonzero(ok_tp)[: n - accepted]
         used = chunk if len(acc) < n - accepted else int(acc[-1]) + 1  # draws consumed
         gaps = np.diff(np.concatenate(([-1], acc))) - 1
@@ -238,21 +286,25 @@ def sample_driver_params(level: str, profile: str = "average", road_kind: str = 
         reasons["preview_grid"] += int((rej & ok[:used]).sum())
         if len(acc) < n - accepted:
             pending += used - (int(acc[-1]) + 1 if len(acc) else 0)
-        for key, vals in (("Tp", Tp), ("Th", Th), ("td", td), ("margin", m), ("tp_min", tpm)):
-            out[key].append(vals[acc])
+        for store, (m, td), tpm in zip(out, per_kind, tpms):
+            for key, vals in (("Tp", m * tpm), ("Th", Th), ("td", td), ("margin", m),
+                              ("tp_min", tpm)):
+                store[key].append(vals[acc])
         redraws.append(gaps)
         accepted += len(acc)
         if accepted < n and pending > 1000 + 100 * n:
-            raise ValueError(f"cell ({level}, {profile}, {road_kind}, {vehicle.name}) rejects "
-                             f"every draw: retune the fatigue model")
-    arr = {k: np.concatenate(v) if v else np.empty(0) for k, v in out.items()}
-    return FatigueSample(level=level, profile=profile, road_kind=road_kind, vehicle=vehicle,
-                         u_max=u_max, dt=dt, Tp=arr["Tp"], Th=arr["Th"], td=arr["td"],
-                         noise_std=np.full(n, noise), margin=arr["margin"],
-                         tp_min=arr["tp_min"],
-                         redraws=np.concatenate(redraws).astype(np.int64) if redraws
-                         else np.empty(0, np.int64),
-                         rejected_by=reasons)
+            raise ValueError(f"cell ({level}, {profile}, {'+'.join(kinds)}, {vehicle.name}) "
+                             f"rejects every draw: retune the fatigue model")
+    red = np.concatenate(redraws).astype(np.int64) if redraws else np.empty(0, np.int64)
+    samples = []
+    for kind, u_max, store in zip(kinds, u_maxes, out):
+        arr = {k: np.concatenate(v) if v else np.empty(0) for k, v in store.items()}
+        samples.append(FatigueSample(
+            level=level, profile=profile, road_kind=kind, vehicle=vehicle, u_max=u_max, dt=dt,
+            Tp=arr["Tp"], Th=arr["Th"], td=arr["td"], noise_std=np.full(n, noise),
+            margin=arr["margin"], tp_min=arr["tp_min"], redraws=red,
+            rejected_by=dict(reasons)))
+    return samples
 
 
 def typical_params(level: str, road_kind: str = "gentle", vehicle: VehicleParams | None = None,

@@ -20,6 +20,8 @@ import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
 from . import __version__
+from .drivers import SectionDrivers
+from .road import SECTION_KINDS
 from .simulate import FIELDS, UNITS, Trajectory
 
 SCHEMA_VERSION = 1
@@ -28,15 +30,19 @@ FORMATS = ("parquet", "csv")
 
 
 def _episode_meta(traj: Trajectory) -> list[dict[str, Any]]:
+    def one(drv: Any) -> dict[str, Any]:
+        return {**drv.params.as_dict(), "form": drv.form, "blend": drv.blend,
+                "u_min": drv.u_min,
+                "vehicle": None if drv.vehicle is None else drv.vehicle.to_dict()}
+
     out = []
     for ep in traj:
         drv = ep.driver
         out.append({
             "road": ep.road.to_dict(),
             "vehicle": ep.vehicle.to_dict(),
-            "driver": {**drv.params.as_dict(), "form": drv.form, "blend": drv.blend,
-                       "u_min": drv.u_min,
-                       "vehicle": None if drv.vehicle is None else drv.vehicle.to_dict()},
+            "driver": ({"sections": {k: one(getattr(drv, k)) for k in SECTION_KINDS}}
+                       if isinstance(drv, SectionDrivers) else one(drv)),
             "seed": ep.seed,
             "diverged": bool(ep.diverged),
             "diverged_at": int(ep.diverged_at),

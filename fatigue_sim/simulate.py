@@ -17,7 +17,7 @@ import numpy as np
 from . import _kernels as K
 from . import seeding
 from ._validate import check_finite_array, check_scalar
-from .drivers import DriverParams, PreviewFollowerDriver, as_driver
+from .drivers import DriverParams, PreviewFollowerDriver, SectionDrivers, as_driver
 from .preview import PreviewGrid, preview_profile
 from .road import SECTION_KINDS, Road, pack_roads
 from .vehicle import VehicleParams
@@ -106,7 +106,7 @@ class Trajectory:
     preview: PreviewGrid
     road: Road | tuple[Road, ...]
     vehicle: VehicleParams | tuple[VehicleParams, ...]
-    driver: PreviewFollowerDriver | tuple[PreviewFollowerDriver, ...]
+    driver: PreviewFollowerDriver | SectionDrivers | tuple[Any, ...]
     seed: Any = None
     sensor_noise: SensorNoise | None = None
     extras: dict[str, np.ndarray] = field(default_factory=dict)
@@ -211,8 +211,9 @@ def simulate(road: Road | Sequence[Road], vehicle: VehicleParams | Sequence[Vehi
     road : Road or list of Road
     vehicle : VehicleParams or list, optional
         The true car (default: the default car).
-    driver : DriverParams, PreviewFollowerDriver, or a list of them
-        A bare :class:`DriverParams` means the neural form with the true car as internal model.
+    driver : DriverParams, PreviewFollowerDriver, SectionDrivers, or a list of them
+        A bare :class:`DriverParams` means the neural form with the true car as internal model;
+        :class:`~fatigue_sim.drivers.SectionDrivers` switches parameters by section kind.
     speed : None, float, 1-D array, or a list of those
         ``None``: the road's default speed profile driven from ``s0`` (exogenous, a function of
         time). A float: constant speed [m/s]. An array: u at t_0..t_N (N or N+1 samples). A list
@@ -289,7 +290,9 @@ def simulate(road: Road | Sequence[Road], vehicle: VehicleParams | Sequence[Vehi
     for v in vehicles:
         if not isinstance(v, VehicleParams):
             raise ValueError(f"vehicle must be VehicleParams, got {type(v).__name__}")
-    drivers = [as_driver(d) for d in _broadcast("driver", driver, B)]
+    drivers = [d if isinstance(d, SectionDrivers) else as_driver(d)
+               for d in _broadcast("driver", driver, B)]
+    pairs = [d.by_kind() if isinstance(d, SectionDrivers) else (d, d) for d in drivers]
     speeds = _broadcast("speed", speed, B)
     s0s = [check_scalar("s0", x, 0.0, None, unit="m") for x in _broadcast("s0", s0, B)]
     y0s = [check_scalar("y0", x, -max_offset, max_offset, unit="m")
@@ -299,7 +302,7 @@ def simulate(road: Road | Sequence[Road], vehicle: VehicleParams | Sequence[Vehi
     seeds = seeding.episode_seeds(seed, B) if batched else [seeding.as_seed_sequence(seed)]
 
     # ---- per-episode checks ----------------------------------------------------------------
-    for d in drivers:
+    for d in (d for pair in pairs for d in pair):
         p = d.params
         preview.check_tp(p.Tp, "DriverParams.Tp")
         if p.td < 2 * dt - 1e-12:
@@ -313,16 +316,17 @@ def simulate(road: Road | Sequence[Road], vehicle: VehicleParams | Sequence[Vehi
     for b in range(B):
         umax = float(U[b].max())
         vehicles[b].check_speed(umax)
-        dv = drivers[b].internal_vehicle(vehicles[b])
-        dv.check_speed(max(umax, drivers[b].u_min), name="the driver's model speed")
+        for d in pairs[b]:
+            d.internal_vehicle(vehicles[b]).check_speed(max(umax, d.u_min),
+                                                        name="the driver's model speed")
         _check_road_length(roads[b], s0s[b], U[b], dt, preview, b if batched else None)
         if speeds[b] is not None and np.ndim(speeds[b]) == 0:
             _warn_lateral_accel(roads[b], float(U[b, 0]), s0s[b], U[b], dt, preview)
 
     # ---- noise: Z holds the standard normals, the kernel overwrites them with n_k -------------
     noise = np.zeros((B, n))
-    for b, (ss, d) in enumerate(zip(seeds, drivers)):
-        if d.params.noise_std > 0.0:
+    for b, (ss, pair) in enumerate(zip(seeds, pairs)):
+        if max(d.params.noise_std for d in pair) > 0.0:
             np.random.default_rng(ss).standard_normal(n, out=noise[b])
 
     # ---- vehicle maps, shared by the episodes with the same car and speed series ------------
@@ -338,8 +342,8 @@ def simulate(road: Road | Sequence[Road], vehicle: VehicleParams | Sequence[Vehi
 
     # ---- kernel --------------------------------------------------------------------------------
     RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS = pack_roads(roads)
-    DVP = np.stack([d.internal_vehicle(v).packed() for d, v in zip(drivers, vehicles)])
-    DP = np.stack([d.packed() for d in drivers])
+    DVP = np.stack([pair[0].internal_vehicle(v).packed() for pair, v in zip(pairs, vehicles)])
+    DP = np.stack([[d.packed() for d in pair] for pair in pairs])
     INIT = np.array([s0s, y0s, h0s], dtype=float).T.copy()
     out = {name: np.empty((B, n)) for name in ("s", "y", "ydot", "yddot", "delta_sw",
                                                "delta_cmd", "X", "Y", "psi", "v", "r")}

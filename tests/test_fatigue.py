@@ -107,3 +107,14 @@ def test_typical_params_and_bad_input():
         sample_driver_params("none", u_max=80.0)
     with pytest.raises(ValueError, match="n must be"):
         sample_driver_params("none", n=-1)
+
+
+def test_section_parameters_share_one_draw():
+    from fatigue_sim.fatigue import sample_section_driver_params
+
+    g, lc = sample_section_driver_params("slight", "novice", None, (30.0, 20.0), n=200, rng=4)
+    np.testing.assert_array_equal(g.Th, lc.Th)
+    np.testing.assert_allclose(lc.td, g.td + 0.03, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(lc.margin, 0.9 * g.margin, rtol=1e-15)
+    np.testing.assert_array_equal(g.redraws, lc.redraws)
+    assert np.all(lc.margin >= 1.15) and np.all(g.margin >= 1.15)

@@ -312,3 +312,24 @@ def test_oversteering_car_is_fine_below_its_critical_speed():
     road = Road.preset("gentle", seed=0)
     tr = simulate(road, OVERSTEER, DriverParams(1.5, 0.1, 0.2), speed=0.8 * uc, duration=10.0)
     assert not tr.diverged
+
+
+def test_section_drivers_switch_at_the_boundary():
+    from fatigue_sim.drivers import SectionDrivers
+
+    road = Road.preset("paper", seed=0)
+    a = DriverParams(1.5, 0.10, 0.20, math.radians(0.4))
+    b = DriverParams(1.3, 0.14, 0.30, math.radians(1.0))
+    both = simulate(road, CAR, SectionDrivers(a, b), duration=60.0, seed=1)
+    only_a = simulate(road, CAR, a, duration=60.0, seed=1)
+    same = simulate(road, CAR, SectionDrivers(a, a), duration=60.0, seed=1)
+    np.testing.assert_array_equal(same.delta_sw, only_a.delta_sw)
+    k = int(np.argmax(both.section == 1))  # first step on the large-curvature section
+    assert 0 < k < both.n_steps - 100
+    np.testing.assert_array_equal(both.delta_sw[:k], only_a.delta_sw[:k])
+    assert not np.array_equal(both.delta_sw[k:], only_a.delta_sw[k:])
+    z = np.random.default_rng(1).standard_normal(both.n_steps)
+    np.testing.assert_array_equal(both.noise, np.where(both.section == 1, b.noise_std,
+                                                       a.noise_std) * z)
+    with pytest.raises(ValueError, match="DriverParams.Tp"):
+        simulate(road, CAR, SectionDrivers(a, DriverParams(2.99, 0.1, 0.2)), duration=10.0)

@@ -8,6 +8,7 @@ from .preview_follower import (
     PreviewFollowerDriver,
     as_driver,
 )
+from .sections import SectionDrivers
 
 __all__ = ["DRIVER_MIN_SPEED", "FORMS", "DriverCoefficients", "DriverParams",
-           "PreviewFollowerDriver", "as_driver"]
+           "PreviewFollowerDriver", "SectionDrivers", "as_driver"]
