@@ -159,6 +159,24 @@ class Trajectory:
         """Section kind names per step."""
         return np.asarray(SECTION_KINDS, dtype=object)[self.section]
 
+    def to_parquet(self, path: Any) -> Any:
+        """Write to Parquet with units and metadata (:func:`fatigue_sim.io.write_trajectory`)."""
+        from .io import write_trajectory
+
+        return write_trajectory(self, path, "parquet")
+
+    def to_csv(self, path: Any) -> Any:
+        """Write to CSV plus a ``.meta.json`` sidecar (:func:`fatigue_sim.io.write_trajectory`)."""
+        from .io import write_trajectory
+
+        return write_trajectory(self, path, "csv")
+
+    def summary(self) -> dict[str, np.ndarray]:
+        """RMS lateral offset [m], steering reversals [1/min], max |a_y| [m/s²], diverged."""
+        from .metrics import summary
+
+        return summary(self)
+
 
 def _is_seq(x: Any) -> bool:
     return isinstance(x, list | tuple)

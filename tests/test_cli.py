@@ -78,3 +78,20 @@ def test_demo(tmp_path, capsys):
     for level in ("none", "slight", "moderate"):
         assert level in out
     assert (tmp_path / "demo.png").is_file() and (tmp_path / "demo.parquet").is_file()
+
+
+def test_trajectory_writers_round_trip(tmp_path):
+    import math
+
+    from fatigue_sim import DriverParams, VehicleParams, simulate
+
+    road = Road.preset("gentle", seed=0)
+    tr = simulate(road, VehicleParams(), [DriverParams(1.4, 0.1, 0.2, math.radians(0.5))] * 2,
+                  duration=5.0, seed=[1, 2])
+    for path in (tr.to_parquet(tmp_path / "a.parquet"), tr.to_csv(tmp_path / "a.csv")):
+        table, meta = read_trajectory_table(path)
+        assert table.num_rows == 1000 and len(meta["episodes"]) == 2
+        y = table.column("y").to_numpy().reshape(2, 500)
+        np.testing.assert_array_equal(y, tr.y)
+    s = tr.summary()
+    assert s["rms_y"].shape == (2,) and not s["diverged"].any()
