@@ -585,6 +585,29 @@ def _toml_value(v: Any) -> str:
     raise ValueError(f"TOML export: unsupported value {v!r}")
 
 
+_TOML_COMMENTS = {
+    "seed": "root of every episode's SeedSequence",
+    "profiles": "driver profiles (fatigue.profiles)",
+    "levels": "fatigue levels (fatigue.levels)",
+    "vehicles": "variant names, \"all\", or tables {name, m, Iz, a, b, k1, k2, i}",
+    "road_kinds": "single-kind roads: gentle, large_curvature",
+    "repetitions": "episodes per cell",
+    "duration": "s, per episode",
+    "dt": "s",
+    "speed": "\"profile\" (each road's default) or a constant in m/s",
+    "episodes_per_part": "episodes per steps/part-*.parquet (unit of work and resumption)",
+    "roads.source": "\"preset\" (gentle 3 km, large_curvature 2 km) or \"random\"",
+    "roads.seed": "road of repetition r has seed + r (distinct = true)",
+    "roads.distinct": "false: one road per kind for every repetition",
+    "roads.length": "m, random roads only",
+    "preview.dtau": "s", "preview.horizon": "s",
+    "sensor_noise.y": "m", "sensor_noise.ydot": "m/s", "sensor_noise.yddot": "m/s^2",
+    "sensor_noise.delta_sw": "rad",
+    "fatigue.Th_bounds": "s", "fatigue.td_bounds": "s",
+    "fatigue.large_curvature_td_shift": "s",
+}
+
+
 def _toml(d: Mapping[str, Any], header: str = "", prefix: str = "") -> str:
     lines = [header] if header else []
     tables = []
@@ -592,7 +615,8 @@ def _toml(d: Mapping[str, Any], header: str = "", prefix: str = "") -> str:
         if isinstance(v, Mapping):
             tables.append((k, v))
         else:
-            lines.append(f"{k} = {_toml_value(v)}")
+            note = _TOML_COMMENTS.get(f"{prefix}{k}")
+            lines.append(f"{k} = {_toml_value(v)}" + (f"  # {note}" if note else ""))
     text = "\n".join(lines) + ("\n" if lines else "")
     for k, v in tables:
         name = f"{prefix}{k}"

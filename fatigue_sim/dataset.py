@@ -483,7 +483,8 @@ class GenerationResult:
     parts_generated, parts_reused : int
         Parts simulated by this call, and parts found complete and verified.
     seconds : float
-        Wall time of the call [s]; ``seconds_sampling`` the part spent drawing parameters.
+        Wall time of the call [s]; of it, ``seconds_setup`` starting the workers and loading
+        (or building) the cars' T_p,min tables, ``seconds_sampling`` drawing the parameters.
     steps_generated : int
         Steps simulated and written by this call.
     bytes_total : int
@@ -501,6 +502,7 @@ class GenerationResult:
     parts_generated: int
     parts_reused: int
     seconds: float
+    seconds_setup: float
     seconds_sampling: float
     steps_generated: int
     bytes_total: int
@@ -518,12 +520,18 @@ class GenerationResult:
 
     def __str__(self) -> str:
         s = self.spec
-        lines = [f"{self.path}: {s.describe()}",
-                 f"generated {self.parts_generated} part(s), reused {self.parts_reused} "
-                 f"verified part(s) in {self.seconds:.1f} s with {self.executor}"]
+        lines = [f"{self.path}: {s.describe()}"]
+        if self.parts_generated:
+            lines.append(f"generated {self.parts_generated} part(s), reused "
+                         f"{self.parts_reused} verified part(s) in {self.seconds:.1f} s with "
+                         f"{self.executor}")
+        else:
+            lines.append(f"already complete: all {self.parts_reused} parts verified "
+                         f"({self.seconds:.1f} s)")
         if self.steps_generated:
-            lines.append(f"{self.steps_generated / self.seconds / 1e6:.2f} M steps/s "
-                         f"(parameter sampling {self.seconds_sampling:.1f} s)")
+            lines.append(f"{self.steps_generated / self.seconds / 1e6:.2f} M steps/s overall "
+                         f"(setup {self.seconds_setup:.1f} s, parameter sampling "
+                         f"{self.seconds_sampling:.1f} s)")
         lines.append(f"{self.bytes_total / 1e6:.1f} MB on disk ({self.bytes_per_step:.1f} "
                      f"bytes/step); {self.diverged} diverged episode(s); largest per-cell "
                      f"redraw rate {100 * self.max_redraw_rate:.1f} %")
@@ -729,8 +737,6 @@ def generate(spec: CampaignSpec | str | Path, out_dir: str | Path, executor: Any
     OSError
         Writing failed (e.g. disk full); no partial file is left under a final name.
     """
-    from tqdm.auto import tqdm
-
     spec = load_campaign(spec)
     out = Path(out_dir).expanduser().absolute()
     if out.exists() and not out.is_dir():
@@ -739,28 +745,32 @@ def generate(spec: CampaignSpec | str | Path, out_dir: str | Path, executor: Any
     out.mkdir(parents=True, exist_ok=True)
     with _locked(out):
         manifest = _manifest_for_generate(out, spec)
+        if manifest is not None and manifest.get("status") == "complete":
+            files = manifest.get("files", {})
+            if files and all(_verify_file(out, n, r) for n, r in files.items()):
+                return _result(out, spec, manifest, 0, spec.n_parts, 0, t_start, (0.0, 0.0),
+                               "nothing (verified)")
         with open_executor(executor, workers, scheduler, max_tasks=spec.n_parts) as handle:
             t0 = time.perf_counter()
-            _warm_tables(handle, spec)
+            try:
+                _warm_tables(handle, spec)
+            except Exception as exc:
+                raise _failure(exc, out, 0, spec.n_parts) from exc
+            t1 = time.perf_counter()
             truth = _sample(spec, progress=progress)
-            t_sampling = time.perf_counter() - t0
+            timings = (t1 - t0, time.perf_counter() - t1)
+            (out / STEPS_DIR).mkdir(exist_ok=True)
             if manifest is None:
                 manifest = _base_manifest(spec)
-                (out / STEPS_DIR).mkdir(exist_ok=True)
                 _write_atomic(out / MANIFEST_NAME, _json_bytes(manifest), fsync=True)
-            (out / STEPS_DIR).mkdir(exist_ok=True)
             known = _known_parts(out, spec, manifest, progress)
             _cleanup_tmp(out)
             pending = [p for p in range(spec.n_parts) if p not in known]
             reused = len(known)
-            if not pending and manifest.get("status") == "complete" and _verify_file(
-                    out, EPISODES_NAME, manifest.get("files", {}).get(EPISODES_NAME, {})):
-                return _result(out, spec, manifest, 0, reused, 0, t_start, t_sampling,
-                               handle)
             if manifest.get("status") == "complete":  # repairing: mark it unfinished first
-                manifest = {**_base_manifest(spec)}
+                manifest = _base_manifest(spec)
                 _write_atomic(out / MANIFEST_NAME, _json_bytes(manifest), fsync=True)
-            _run_parts(handle, spec, truth, out, pending, known, progress, tqdm)
+            _run_parts(handle, spec, truth, out, pending, known, progress)
         table = _episodes_table(spec, truth, known)
         data = _parquet_bytes(table, 1 << 20, compression="zstd")
         _write_atomic(out / EPISODES_NAME, data)
@@ -774,8 +784,8 @@ def generate(spec: CampaignSpec | str | Path, out_dir: str | Path, executor: Any
         with contextlib.suppress(OSError):
             (out / JOURNAL_NAME).unlink()
     steps = sum(known[p].rows for p in pending)
-    return _result(out, spec, manifest, len(pending), reused, steps, t_start, t_sampling,
-                   handle)
+    return _result(out, spec, manifest, len(pending), reused, steps, t_start, timings,
+                   handle.description)
 
 
 def _warm_tables(handle: ExecutorHandle, spec: CampaignSpec) -> None:
@@ -787,37 +797,57 @@ def _warm_tables(handle: ExecutorHandle, spec: CampaignSpec) -> None:
 
 
 def _run_parts(handle: ExecutorHandle, spec: CampaignSpec, truth: _Truth, out: Path,
-               pending: list[int], known: dict[int, PartResult], progress: bool,
-               tqdm: Any) -> None:
+               pending: list[int], known: dict[int, PartResult], progress: bool) -> None:
+    from tqdm.auto import tqdm
+
     if not pending:
         return
-    jobs = _jobs(spec, truth, out, pending, pin=handle.pin_in_task)
+    jobs = iter(_jobs(spec, truth, out, pending, pin=handle.pin_in_task))
     n_ep = sum(len(spec.part_range(p)) for p in pending)
     bar = tqdm(total=spec.n_episodes, initial=spec.n_episodes - n_ep, desc="generate",
                unit="ep", disable=not progress, smoothing=0.1)
     t0 = time.perf_counter()
     steps = 0
-    futures: dict[cf.Future, int] = {}
-    try:
-        with open(out / JOURNAL_NAME, "a") as journal:
-            for job in jobs:
-                futures[handle.executor.submit(run_part, job)] = job.part
-            for fut in cf.as_completed(futures):
-                res = fut.result()
-                journal.write(res.to_json() + "\n")
-                journal.flush()
-                known[res.part] = res
-                steps += res.rows
-                bar.update(len(res.diverged_at))
-                bar.set_postfix_str(f"{steps / max(time.perf_counter() - t0, 1e-9) / 1e6:.2f} "
-                                    f"M steps/s", refresh=False)
-    except BaseException as exc:
-        for f in futures:
-            f.cancel()
-        bar.close()
-        if isinstance(exc, KeyboardInterrupt | SystemExit):
-            raise
-        raise _failure(exc, out, len(known), spec.n_parts) from exc
+    window = max(1, 2 * handle.workers)  # parts in flight: bounded memory, early journaling
+    inflight: dict[cf.Future, int] = {}
+
+    def fill() -> None:
+        while len(inflight) < window:
+            job = next(jobs, None)
+            if job is None:
+                return
+            inflight[handle.executor.submit(run_part, job)] = job.part
+
+    with open(out / JOURNAL_NAME, "a") as journal:
+
+        def record(res: PartResult) -> None:
+            nonlocal steps
+            journal.write(res.to_json() + "\n")
+            journal.flush()
+            known[res.part] = res
+            steps += res.rows
+            bar.update(len(res.diverged_at))
+
+        try:
+            fill()
+            while inflight:
+                done, _ = cf.wait(inflight, return_when=cf.FIRST_COMPLETED)
+                for fut in done:
+                    del inflight[fut]
+                    record(fut.result())
+                rate = steps / max(time.perf_counter() - t0, 1e-9) / 1e6
+                bar.set_postfix_str(f"{rate:.2f} M steps/s", refresh=False)
+                fill()
+        except BaseException as exc:
+            for fut in list(inflight):  # keep what finished; stop the rest
+                if fut.done() and not fut.cancelled() and fut.exception() is None:
+                    record(fut.result())
+                else:
+                    fut.cancel()
+            bar.close()
+            if isinstance(exc, KeyboardInterrupt | SystemExit):
+                raise
+            raise _failure(exc, out, len(known), spec.n_parts) from exc
     bar.close()
 
 
@@ -845,16 +875,15 @@ def _complete_manifest(spec: CampaignSpec, truth: _Truth, files: dict[str, Any],
 
 
 def _result(out: Path, spec: CampaignSpec, manifest: Mapping[str, Any], generated: int,
-            reused: int, steps: int, t_start: float, t_sampling: float,
-            handle: ExecutorHandle) -> GenerationResult:
+            reused: int, steps: int, t_start: float, timings: tuple[float, float],
+            executor: str) -> GenerationResult:
     totals = manifest.get("totals", {})
     return GenerationResult(
         path=out, spec=spec, parts_generated=generated, parts_reused=reused,
-        seconds=time.perf_counter() - t_start, seconds_sampling=t_sampling,
-        steps_generated=steps, bytes_total=int(totals.get("bytes", 0)),
-        diverged=int(totals.get("diverged", 0)),
-        max_redraw_rate=float(totals.get("max_cell_redraw_rate", 0.0)),
-        executor=handle.description)
+        seconds=time.perf_counter() - t_start, seconds_setup=timings[0],
+        seconds_sampling=timings[1], steps_generated=steps,
+        bytes_total=int(totals.get("bytes", 0)), diverged=int(totals.get("diverged", 0)),
+        max_redraw_rate=float(totals.get("max_cell_redraw_rate", 0.0)), executor=executor)
 
 
 # --------------------------------------------------------------------------------------------
