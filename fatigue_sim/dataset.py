@@ -97,7 +97,8 @@ EPISODE_UNITS: dict[str, str] = {
     "margin": "1 (Tp / tp_min)", "tp_min": "s", "u_max": "m/s", "redraws": "draws",
     "rejected_Th": "draws", "rejected_td": "draws", "rejected_margin": "draws",
     "rejected_preview": "draws", "dt": "s", "duration": "s", "n_steps": "steps",
-    "diverged": "", "diverged_at": "step (-1 none)", "rms_y": "m", "max_abs_y": "m",
+    "diverged": "", "diverged_at": "step (-1 none)",
+    "rms_y": "m (after the first 2 s if the episode is longer than 4 s)", "max_abs_y": "m",
     "max_abs_ay": "m/s^2", "srr": "1/min",
 }
 _RESULT_FIELDS = ("diverged_at", "rms_y", "max_abs_y", "max_abs_ay", "srr")
@@ -392,17 +393,48 @@ class PartResult:
 
 
 _ROAD_CACHE: OrderedDict[tuple[Any, ...], Road] = OrderedDict()
+_ROAD_CACHE_SIZE = 512
 
 
-def _cached_road(spec: CampaignSpec, kind: str, seed: int) -> Road:
-    key = (spec.roads, kind, seed)
-    road = _ROAD_CACHE.get(key)
-    if road is None:
-        road = make_road(spec.roads, kind, seed)
-        _ROAD_CACHE[key] = road
-        while len(_ROAD_CACHE) > 256:
-            _ROAD_CACHE.popitem(last=False)
-    return road
+def _roads_of(spec: CampaignSpec, kinds: Sequence[str], seeds: Sequence[int]) -> list[Road]:
+    """The road of each episode (one object per distinct road; LRU-cached across parts)."""
+    out: dict[tuple[str, int], Road] = {}
+    for kind, seed in zip(kinds, seeds):
+        k = (kind, int(seed))
+        if k in out:
+            continue
+        key = (spec.roads, *k)
+        road = _ROAD_CACHE.get(key)
+        if road is None:
+            road = make_road(spec.roads, *k)
+            _ROAD_CACHE[key] = road
+            while len(_ROAD_CACHE) > _ROAD_CACHE_SIZE:
+                _ROAD_CACHE.popitem(last=False)
+        else:
+            _ROAD_CACHE.move_to_end(key)
+        out[k] = road
+    return [out[(k, int(s))] for k, s in zip(kinds, seeds)]
+
+
+ROW_GROUP_STEPS = 8192
+
+
+def episodes_per_row_group(spec: CampaignSpec) -> int:
+    """Episodes per Parquet row group: one for episodes of >= 8192 steps, else enough to fill
+    about 8192 rows (tiny row groups cost more in metadata than they save in reading)."""
+    return max(1, ROW_GROUP_STEPS // spec.n_steps)
+
+
+def _episode_metrics(traj: Trajectory) -> dict[str, np.ndarray]:
+    """RMS lateral offset (after the first 2 s when the episode is longer than 4 s), max |y|,
+    max |a_y| and the steering reversal rate of each episode of a batch."""
+    from .metrics import max_abs_lateral_accel, rms_lateral_offset, steering_reversal_rate
+
+    skip = 2.0 if traj.duration > 4.0 else 0.0
+    return {"rms_y": rms_lateral_offset(traj, skip=skip),
+            "max_abs_y": np.max(np.abs(traj.y), axis=1),
+            "max_abs_ay": max_abs_lateral_accel(traj),
+            "srr": steering_reversal_rate(traj)}
 
 
 def _step_table(traj: Trajectory, ids: np.ndarray, meta: dict[str, Any]) -> pa.Table:
@@ -424,15 +456,13 @@ def _parquet_bytes(table: pa.Table, row_group_size: int, **options: Any) -> pa.B
 
 def run_part(job: PartJob) -> PartResult:
     """Simulate the episodes of one part and write ``steps/part-NNNNN.parquet`` atomically."""
-    from .metrics import summary
-
     t0 = time.perf_counter()
     if job.pin_threads:
         import numba
 
         numba.set_num_threads(1)
     spec = job.spec
-    roads = [_cached_road(spec, k, int(s)) for k, s in zip(job.road_kind, job.road_seed)]
+    roads = _roads_of(spec, job.road_kind, job.road_seed)
     vehicles = [spec.vehicles[int(j)] for j in job.vehicle_pos]
     drivers = [DriverParams(*map(float, row)) for row in job.params]
     seeds = [spec.episode_seed(k) for k in job.spawn_key]
@@ -442,22 +472,21 @@ def run_part(job: PartJob) -> PartResult:
     meta = {"format": DATASET_FORMAT, "schema_version": SCHEMA_VERSION,
             "package_version": __version__, "table": "steps", "campaign": spec.name,
             "part": job.part, "episodes": [int(job.episode_ids[0]), int(job.episode_ids[-1])],
-            "dt": spec.dt, "n_steps": traj.n_steps}
+            "dt": spec.dt, "n_steps": traj.n_steps,
+            "episodes_per_row_group": episodes_per_row_group(spec)}
     table = _step_table(traj, job.episode_ids, meta)
-    data = _parquet_bytes(table, traj.n_steps, **_PARQUET_STEPS)
+    data = _parquet_bytes(table, traj.n_steps * episodes_per_row_group(spec),
+                          **_PARQUET_STEPS)
     del table
     digest = hashlib.sha256(memoryview(data)).hexdigest()
     name = _part_name(job.part)
     _write_atomic(Path(job.out_dir) / name, data)
-    m = summary(traj)
-    y = np.atleast_2d(traj.y)
+    m = _episode_metrics(traj)
     return PartResult(
         part=job.part, file=name, sha256=digest, bytes=data.size, rows=traj.batch_size *
         traj.n_steps, diverged_at=tuple(int(x) for x in traj.diverged_at),
-        rms_y=tuple(float(x) for x in m["rms_y"]),
-        max_abs_y=tuple(float(x) for x in np.max(np.abs(y), axis=1)),
-        max_abs_ay=tuple(float(x) for x in m["max_ay"]),
-        srr=tuple(float(x) for x in m["srr"]), seconds=time.perf_counter() - t0)
+        **{k: tuple(float(x) for x in v) for k, v in m.items()},
+        seconds=time.perf_counter() - t0)
 
 
 def _warm_table(vehicle: VehicleParams, dt: float) -> bool:
@@ -596,6 +625,7 @@ def _base_manifest(spec: CampaignSpec) -> dict[str, Any]:
         "n_episodes": spec.n_episodes, "n_parts": spec.n_parts,
         "steps_per_episode": spec.n_steps, "total_steps": spec.total_steps,
         "episodes_per_part": spec.episodes_per_part,
+        "episodes_per_row_group": episodes_per_row_group(spec),
         "library_versions": {"python": sys.version.split()[0], "numpy": np.__version__,
                              "pyarrow": pa.__version__, "numba": numba.__version__},
     }
@@ -932,6 +962,8 @@ class Dataset:
         self._parts: OrderedDict[int, pq.ParquetFile] = OrderedDict()
         self._roads: dict[str, Road] = {}
         self._part_col = episodes.column("part").to_numpy()
+        self._rg = int(manifest.get("episodes_per_row_group", 1))
+        self._last_group: tuple[tuple[int, int], pa.Table] | None = None
 
     # ---- basics ---------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -1065,7 +1097,7 @@ class Dataset:
         return road
 
     def _info(self, i: int) -> dict[str, Any]:
-        return {k: self.episodes.column(k)[i].as_py() for k in self.episodes.column_names}
+        return self.episodes.slice(i, 1).to_pylist()[0]
 
     def episode(self, episode_id: int) -> EpisodeRecord:
         """One episode by id."""
@@ -1075,19 +1107,29 @@ class Dataset:
             raise ValueError(f"episode_id must be in [0, {len(self) - 1}], got {episode_id}")
         return self._record(int(episode_id))
 
+    def _row_group(self, part: int, g: int) -> pa.Table:
+        key = (part, g)
+        if self._last_group is not None and self._last_group[0] == key:
+            return self._last_group[1]
+        pf = self._part_file(part)
+        try:
+            tab = pf.read_row_group(g)
+        except (pa.ArrowException, OSError, IndexError) as exc:
+            raise DatasetError(f"{self.path / _part_name(part)}: cannot read row group {g} "
+                               f"({exc}): re-run generate to repair it") from None
+        self._last_group = (key, tab)
+        return tab
+
     def _record(self, i: int) -> EpisodeRecord:
         info = self._info(i)
         part = int(self._part_col[i])
-        pf = self._part_file(part)
         j = i - self.spec.part_range(part).start
-        try:
-            tab = pf.read_row_group(j)
-        except (pa.ArrowException, OSError, IndexError) as exc:
-            raise DatasetError(f"{self.path / _part_name(part)}: cannot read episode {i} "
-                               f"({exc}): re-run generate to repair it") from None
+        n = self.spec.n_steps
+        g, r = divmod(j, self._rg)
+        tab = self._row_group(part, g).slice(r * n, n)
         ids = tab.column("episode_id").to_numpy()
-        if tab.num_rows != info["n_steps"] or ids[0] != i or ids[-1] != i:
-            raise DatasetError(f"{self.path / _part_name(part)}: row group {j} does not hold "
+        if tab.num_rows != n or ids[0] != i or ids[-1] != i:
+            raise DatasetError(f"{self.path / _part_name(part)}: row group {g} does not hold "
                                f"episode {i}: the file is damaged")
         arr = {f: tab.column(f).to_numpy() for f in FIELDS}
         vehicle = VehicleParams(**{f: info[f"vehicle_{f}"] for f in
@@ -1124,8 +1166,14 @@ class Dataset:
         for part in np.unique(self._part_col[sel]):
             pf = self._part_file(int(part))
             start = self.spec.part_range(int(part)).start
-            groups = [int(i) - start for i in sel[self._part_col[sel] == part]]
-            tables.append(pf.read_row_groups(groups, columns=cols))
+            mine = sel[self._part_col[sel] == part]
+            groups = np.unique((mine - start) // self._rg).tolist()
+            tab = pf.read_row_groups(groups, columns=sorted({*cols, "episode_id"},
+                                                             key=STEP_SCHEMA.names.index))
+            if self._rg > 1:
+                keep = np.isin(tab.column("episode_id").to_numpy(), mine)
+                tab = tab.filter(pa.array(keep))
+            tables.append(tab.select(cols))
         if not tables:
             return STEP_SCHEMA.empty_table().select(cols)
         return pa.concat_tables(tables)
