@@ -10,6 +10,7 @@ from .preview import PreviewGrid, preview_profile
 from .road import Arc, Clothoid, Road, SpeedLimits, Straight
 from .simulate import SensorNoise, Trajectory, simulate
 from .vehicle import VehicleParams, vehicle_variants
+from . import envs  # noqa: F401  (registers the Gymnasium environments)
 
 __version__ = "0.1.0"
 

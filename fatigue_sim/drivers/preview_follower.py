@@ -26,6 +26,8 @@ import numpy as np
 from .. import _kernels as K
 from .._validate import check_choice, check_scalar
 from ..vehicle import VehicleParams
+from ._pf_step import pf_act
+from .protocol import BaseDriver
 
 FORMS = ("neural", "correction")
 DRIVER_MIN_SPEED = 8.0  # m/s: below it the driver's coefficients are clamped (DESIGN.md §3.1)
@@ -74,8 +76,18 @@ class DriverCoefficients(NamedTuple):
     Tc: float  # eq. 2 correction time (for form="correction")
 
 
-class PreviewFollowerDriver:
+class PreviewFollowerDriver(BaseDriver):
     """The paper's preview-follower as a driver for :func:`fatigue_sim.simulate`.
+
+    It also drives the lane-following environments from observations alone (the driver
+    protocol of :mod:`fatigue_sim.drivers.protocol`: ``bind(env)``, ``reset(seed=None)``,
+    ``act(obs)``, ``act_batch(obs)``): it interpolates the observed preview profile at its own
+    T_p (Catmull-Rom, as ``simulate``), commands with its own vehicle model, delays and lags the
+    command exactly (DESIGN.md §3.3) and adds the disturbance from
+    ``numpy.random.default_rng(seed)``, one standard normal per step, so that in the env
+    (action_repeat = 1, float64) it reproduces ``simulate(..., seed=seed)``. Without a vehicle
+    model of its own it uses the true car passed to ``bind(env, vehicle=...)`` (as ``simulate``
+    does; :func:`fatigue_sim.rollout` passes it), else the default car.
 
     Parameters
     ----------
@@ -131,6 +143,87 @@ class PreviewFollowerDriver:
         Tc = p.td + p.Th + T1 - Ty1 - self.blend * p.Tp / 3.0
         return DriverCoefficients(Tq1=Tq1, Tq2=Tq2, K0=K0,
                                   weights=np.array([1.0, -1.0, -p.Tp, w4]), gain=gain, Tc=Tc)
+
+
+    # ---- driver protocol (acting from observations) --------------------------------------------
+    _NOISE_BLOCK = 256
+    _HIST_START = 1024
+
+    def _on_bind(self) -> None:
+        lay = self.layout
+        lay.preview.check_tp(self.params.Tp, "DriverParams.Tp")
+        T = lay.step_period
+        if self.params.td < 2 * T - 1e-12:
+            raise ValueError(f"DriverParams.td must be >= 2 x the decision period "
+                             f"({2 * T:g} s) to act in this env (the delay is interpolated over "
+                             f"4 past commands), got {self.params.td:g}")
+        self._rt.n = 0
+
+    def _row_params(self, idx: np.ndarray, seeds: list[Any] | None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """Packed driver parameters and internal vehicle model for rows ``idx``."""
+        dp = np.broadcast_to(self.packed(), (len(idx), K.N_DRV))
+        pv = np.broadcast_to(self.internal_vehicle(self._rt.vehicle).packed(),
+                             (len(idx), K.N_VEH))
+        return dp, pv
+
+    def _init_rows(self, n: int, seeds: list[Any]) -> None:
+        rows = self._rt.rows
+        rows["DP"] = np.zeros((n, K.N_DRV))
+        rows["PV"] = np.zeros((n, K.N_VEH))
+        rows["HIST"] = np.zeros((n, self._HIST_START))
+        rows["K"] = np.zeros(n, dtype=np.int64)
+        rows["DELTA"] = np.zeros(n)
+        rows["YSTAR"] = np.full(n, np.nan)
+        rows["ZBUF"] = np.zeros((n, self._NOISE_BLOCK))
+        rows["ZPOS"] = np.full(n, self._NOISE_BLOCK, dtype=np.int64)
+        rows["RNG"] = [None] * n
+        rows["OUT"] = np.zeros((3, n))
+        self._reset_rows(np.arange(n), seeds)
+
+    def _reset_rows(self, idx: np.ndarray, seeds: list[Any] | None) -> None:
+        rows = self._rt.rows
+        rows["HIST"][idx] = 0.0
+        rows["K"][idx] = 0
+        rows["DELTA"][idx] = 0.0
+        rows["YSTAR"][idx] = np.nan
+        dp, pv = self._row_params(idx, seeds)
+        rows["DP"][idx] = dp
+        rows["PV"][idx] = pv
+        if seeds is not None:
+            for i, s in zip(idx, seeds):
+                rows["RNG"][i] = np.random.default_rng(s)
+                rows["ZPOS"][i] = self._NOISE_BLOCK
+
+    def _normals(self, n: int) -> np.ndarray:
+        """This step's standard normal per row (each row's own generator, in step order)."""
+        rows = self._rt.rows
+        pos = rows["ZPOS"]
+        buf = rows["ZBUF"]
+        for b in np.flatnonzero(pos >= self._NOISE_BLOCK):
+            buf[b] = rows["RNG"][b].standard_normal(self._NOISE_BLOCK)
+            pos[b] = 0
+        z = buf[np.arange(n), pos]
+        pos += 1
+        return z
+
+    def _steer(self, obs: np.ndarray) -> np.ndarray:
+        rows = self._rt.rows
+        n = obs.shape[0]
+        hist = rows["HIST"]
+        if int(rows["K"].max()) >= hist.shape[1]:
+            grown = np.zeros((n, 2 * hist.shape[1]))
+            grown[:, : hist.shape[1]] = hist
+            rows["HIST"] = hist = grown
+        noisy = rows["DP"][:, K.DRV_NOISE] > 0.0
+        z = self._normals(n) if noisy.any() else np.zeros(n)
+        out = rows["OUT"]
+        lay = self.layout
+        pf_act(obs, rows["DP"], rows["PV"], lay.preview.dtau, lay.step_period, hist, rows["K"],
+               rows["DELTA"], rows["YSTAR"], z, out[0], out[1], out[2])
+        self._rt.last_delta_cmd = out[1].copy()
+        self._rt.last_noise = out[2].copy()
+        return out[0].copy()
 
 
 def as_driver(driver: Any) -> PreviewFollowerDriver:

@@ -1,0 +1,35 @@
+"""Gymnasium environments: ``fatigue_sim/LaneFollowing-v0`` (single and native vector).
+
+Importing :mod:`fatigue_sim` registers the environment, so after ``import fatigue_sim``::
+
+    env = gymnasium.make("fatigue_sim/LaneFollowing-v0", road="paper", dt=0.01)
+    envs = gymnasium.make_vec("fatigue_sim/LaneFollowing-v0", num_envs=1024,
+                              vectorization_mode="vector_entry_point")
+
+(``gymnasium.make("fatigue_sim:fatigue_sim/LaneFollowing-v0")`` imports the package itself.)
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+from .lane_following import (
+    ENV_ID,
+    INFO_KEYS,
+    OPTION_KEYS,
+    EnvSettings,
+    LaneFollowingEnv,
+    LaneFollowingVectorEnv,
+    RewardConfig,
+    Scenario,
+)
+
+if ENV_ID not in registry:
+    register(
+        id=ENV_ID,
+        entry_point="fatigue_sim.envs.lane_following:LaneFollowingEnv",
+        vector_entry_point="fatigue_sim.envs.lane_following:LaneFollowingVectorEnv",
+    )
+
+__all__ = ["ENV_ID", "INFO_KEYS", "OPTION_KEYS", "EnvSettings", "LaneFollowingEnv",
+           "LaneFollowingVectorEnv", "RewardConfig", "Scenario"]
