@@ -39,7 +39,7 @@ import json
 import math
 import re
 import tomllib
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -53,8 +53,9 @@ from .road import SECTION_KINDS, Road, SpeedLimits
 from .simulate import SensorNoise
 from .vehicle import VehicleParams, vehicle_variants
 
-__all__ = ["BUILTIN", "PAPER", "QUICK", "CampaignSpec", "EpisodePlan", "RoadSpec",
-           "identify_dataset", "load_campaign"]
+__all__ = ["BUILTIN", "PAPER", "QUICK", "CampaignSpec", "EpisodePlan",
+           "IdentificationCampaignResult", "IdentificationSpec", "RoadSpec",
+           "identification_summary", "identify_dataset", "load_campaign"]
 
 ROAD_SOURCES = ("preset", "random")
 PRESET_LENGTHS = {"gentle": 3000.0, "large_curvature": 2000.0}  # Road.preset lengths [m]
@@ -663,13 +664,540 @@ def load_campaign(source: str | Path | CampaignSpec) -> CampaignSpec:
 # --------------------------------------------------------------------------------------------
 # identification campaigns
 # --------------------------------------------------------------------------------------------
-def identify_dataset(path: str | Path, methods: Sequence[str] = ("rcqga",),
-                     objectives: Sequence[str] = ("ml",), **kwargs: Any) -> Any:
-    """Identify every (selected) episode of a dataset; see :func:`fatigue_sim.dataset.identify`.
+QUANTITY_COLUMNS = {"Tp": "Tp", "Th": "Th", "td": "td", "Tp-td": "Tp_minus_td",
+                    "Th+td": "Th_plus_td"}
+IDENTIFICATION_NAME = "identification.parquet"
+IDENTIFICATION_FORMAT = "fatigue_sim.identification_campaign"
 
-    Writes ``identification.parquet`` in the dataset directory, resumably; returns an
-    :class:`fatigue_sim.dataset.IdentificationResult`.
+
+@dataclass(frozen=True)
+class IdentificationSpec:
+    """What an identification campaign does (stored with its results; resuming needs the same).
+
+    ``methods`` × ``objectives`` are run on every selected episode, each call with
+    ``identify(record, record.road, record.vehicle, method=m, objective=o, seed=s_e, ...)``
+    where ``s_e`` is derived from ``seed`` and the episode id (so results do not depend on the
+    worker count or on which other episodes are selected).
     """
-    from .dataset import run_identification
 
-    return run_identification(path, methods=methods, objectives=objectives, **kwargs)
+    methods: tuple[str, ...] = ("rcqga",)
+    objectives: tuple[str, ...] = ("ml",)
+    seed: int = 0
+    budget: int | None = None
+    intervals: str | None = "auto"
+    polish: bool = False
+    options: tuple[tuple[str, Any], ...] = ()
+    episode_ids: tuple[int, ...] = ()
+    episodes_per_task: int = 4
+    identifier: str = "fatigue_sim.identification.identify"
+    on_error: str = "record"
+
+    def __post_init__(self) -> None:
+        for name in ("methods", "objectives"):
+            v = getattr(self, name)
+            if isinstance(v, str) or not v or not all(isinstance(x, str) and x for x in v):
+                raise ValueError(f"{name} must be a non-empty list of names, got {v!r}")
+            if len(set(v)) != len(v):
+                raise ValueError(f"{name} must not repeat a name, got {list(v)}")
+        for o in self.objectives:
+            check_choice("objective", o, ("ml", "paper"))
+        object.__setattr__(self, "seed", check_int("seed", self.seed, 0, MAX_SEED))
+        if self.budget is not None:
+            object.__setattr__(self, "budget", check_int("budget", self.budget, 1, 10**9))
+        if self.intervals is not None:
+            check_choice("intervals", self.intervals,
+                         ("auto", "profile", "bootstrap", "wald", "none"))
+        if not isinstance(self.polish, bool):
+            raise ValueError(f"polish must be True or False, got {self.polish!r}")
+        object.__setattr__(self, "episodes_per_task",
+                           check_int("episodes_per_task", self.episodes_per_task, 1, 100_000))
+        if not self.episode_ids:
+            raise ValueError("the selection contains no episode")
+        check_choice("on_error", self.on_error, ("record", "raise"))
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["options"] = {k: v for k, v in self.options}
+        return d
+
+    def n_tasks(self) -> int:
+        return -(-len(self.episode_ids) // self.episodes_per_task)
+
+    def task_ids(self, task: int) -> tuple[int, ...]:
+        k = self.episodes_per_task
+        return self.episode_ids[task * k:(task + 1) * k]
+
+    def episode_seed(self, episode_id: int) -> int:
+        ss = np.random.SeedSequence(self.seed, spawn_key=(int(episode_id),))
+        return int(ss.generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
+@dataclass(frozen=True)
+class _IdentTask:
+    path: str
+    spec: IdentificationSpec
+    task: int
+    parts_dir: str
+    identifier: Callable[..., Any] | None
+    pin_threads: bool
+
+
+def _resolve(name: str) -> Callable[..., Any]:
+    import importlib
+
+    mod, _, attr = name.rpartition(".")
+    try:
+        return getattr(importlib.import_module(mod), attr)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"identifier {name!r} is not importable ({exc}); the identification "
+                         f"package may be missing") from None
+
+
+_DATASETS: dict[str, Any] = {}
+
+
+def _g(obj: Any, name: str, default: Any = None) -> Any:
+    if isinstance(obj, Mapping):
+        return obj.get(name, default)
+    return getattr(obj, name, default)
+
+
+def _identification_row(rec: Any, spec: IdentificationSpec, method: str, objective: str,
+                        res: Any, seconds: float, cost_true: float | None) -> dict[str, Any]:
+    info = rec.info
+    true = {"Tp": info["Tp"], "Th": info["Th"], "td": info["td"]}
+    true["Tp-td"] = true["Tp"] - true["td"]
+    true["Th+td"] = true["Th"] + true["td"]
+    params = dict(_g(res, "params", {}))
+    est = {k: float(params[k]) for k in ("Tp", "Th", "td")}
+    est["Tp-td"] = est["Tp"] - est["td"]
+    est["Th+td"] = est["Th"] + est["td"]
+    ivs = _g(res, "intervals", {}) or {}
+    row: dict[str, Any] = {
+        "episode_id": int(rec.episode_id), "method": method, "objective": objective,
+        "level": info["level"], "profile": info["profile"], "vehicle": info["vehicle"],
+        "road_kind": info["road_kind"], "repetition": info["repetition"],
+        "true_noise_std": info["noise_std"],
+    }
+    for q, col in QUANTITY_COLUMNS.items():
+        row[f"true_{col}"] = float(true[q])
+        row[f"est_{col}"] = float(est[q])
+        row[f"err_{col}"] = float(est[q] - true[q])
+        iv = ivs.get(q)
+        lo = _g(iv, "low") if iv is not None else None
+        hi = _g(iv, "high") if iv is not None else None
+        ok = lo is not None and hi is not None and math.isfinite(lo) and math.isfinite(hi)
+        row[f"low_{col}"] = float(lo) if ok else None
+        row[f"high_{col}"] = float(hi) if ok else None
+        row[f"covered_{col}"] = bool(lo <= true[q] <= hi) if ok else None
+    sigma = _g(res, "sigma")
+    stab = _g(res, "stability") or {}
+    cost = float(_g(res, "cost"))
+    row.update({
+        "est_noise_std": float(sigma) if sigma is not None and math.isfinite(sigma) else None,
+        "cost": cost,
+        "cost_true": cost_true,
+        "found_better_than_truth": None if cost_true is None else bool(cost <= cost_true),
+        "n_evals": int(_g(res, "n_evals", 0)),
+        "n_evals_polish": int(_g(res, "n_evals_polish", 0) or 0),
+        "n_evals_intervals": int(_g(res, "n_evals_intervals", 0) or 0),
+        "identifier_time": float(_g(res, "wall_time", seconds)),
+        "time": float(seconds),
+        "stable": None if _g(stab, "stable") is None else bool(_g(stab, "stable")),
+        "seed": spec.episode_seed(rec.episode_id),
+        "error": None,
+    })
+    return row
+
+
+def _failed_row(rec: Any, spec: IdentificationSpec, method: str, objective: str,
+                exc: BaseException, seconds: float, cost_true: float | None) -> dict[str, Any]:
+    info = rec.info
+    true = {"Tp": info["Tp"], "Th": info["Th"], "td": info["td"]}
+    true["Tp-td"] = true["Tp"] - true["td"]
+    true["Th+td"] = true["Th"] + true["td"]
+    row: dict[str, Any] = {
+        "episode_id": int(rec.episode_id), "method": method, "objective": objective,
+        "level": info["level"], "profile": info["profile"], "vehicle": info["vehicle"],
+        "road_kind": info["road_kind"], "repetition": info["repetition"],
+        "true_noise_std": info["noise_std"], "cost_true": cost_true, "n_evals": 0,
+        "n_evals_polish": 0, "n_evals_intervals": 0, "identifier_time": float(seconds),
+        "time": float(seconds), "seed": spec.episode_seed(rec.episode_id),
+        "error": f"{type(exc).__name__}: {exc}"[:500],
+    }
+    for q, col in QUANTITY_COLUMNS.items():
+        row[f"true_{col}"] = float(true[q])
+    return row
+
+
+def _run_ident_task(task: _IdentTask) -> list[dict[str, Any]]:
+    """Identify the episodes of one task with every method × objective; write its rows."""
+    import time
+
+    import pyarrow as pa
+
+    from .dataset import _parquet_bytes, _write_atomic, load
+
+    if task.pin_threads:
+        import numba
+
+        numba.set_num_threads(1)
+    spec = task.spec
+    ds = _DATASETS.get(task.path)
+    if ds is None:
+        ds = load(task.path, verify="size")  # the caller verified the checksums
+        _DATASETS.clear()
+        _DATASETS[task.path] = ds
+    default = task.identifier is None
+    ident = _resolve(spec.identifier) if default else task.identifier
+    kwargs: dict[str, Any] = {"intervals": spec.intervals, "polish": spec.polish}
+    if spec.budget is not None:
+        kwargs["budget"] = spec.budget
+    if spec.options:
+        kwargs["options"] = dict(spec.options)
+    rows = []
+    for i in spec.task_ids(task.task):
+        rec = ds.episode(i)
+        for method in spec.methods:
+            for objective in spec.objectives:
+                t0 = time.perf_counter()
+                cost_true = None
+                try:
+                    cost_true = _cost_at_truth(rec, objective) if default else None
+                    res = ident(rec, rec.road, rec.vehicle, method=method,
+                                objective=objective, seed=spec.episode_seed(i), **kwargs)
+                    row = _identification_row(rec, spec, method, objective, res,
+                                              time.perf_counter() - t0, cost_true)
+                except Exception as exc:  # one failure must not sink a long campaign
+                    if spec.on_error == "raise":
+                        raise
+                    row = _failed_row(rec, spec, method, objective, exc,
+                                      time.perf_counter() - t0, cost_true)
+                rows.append(row)
+    table = pa.Table.from_pylist(rows, schema=_ident_schema())
+    _write_atomic(Path(task.parts_dir) / f"task-{task.task:06d}.parquet",
+                  _parquet_bytes(table, 1 << 20, compression="zstd"))
+    return rows
+
+
+def _cost_at_truth(rec: Any, objective: str) -> float | None:
+    try:
+        from .identification import ObjectiveConfig, ReplayObjective
+    except ImportError:
+        return None
+    obj = ReplayObjective(rec, rec.road, rec.vehicle, config=ObjectiveConfig(kind=objective))
+    t = rec.truth
+    return float(obj(np.array([t.Tp, t.Th, t.td])))
+
+
+def _ident_schema() -> Any:
+    import pyarrow as pa
+
+    fields = [pa.field("episode_id", pa.int32()), pa.field("method", pa.string()),
+              pa.field("objective", pa.string()), pa.field("level", pa.string()),
+              pa.field("profile", pa.string()), pa.field("vehicle", pa.string()),
+              pa.field("road_kind", pa.string()), pa.field("repetition", pa.int32()),
+              pa.field("true_noise_std", pa.float64())]
+    for col in QUANTITY_COLUMNS.values():
+        fields += [pa.field(f"{p}_{col}", pa.float64()) for p in ("true", "est", "err", "low",
+                                                                   "high")]
+        fields.append(pa.field(f"covered_{col}", pa.bool_()))
+    fields += [pa.field("est_noise_std", pa.float64()), pa.field("cost", pa.float64()),
+               pa.field("cost_true", pa.float64()),
+               pa.field("found_better_than_truth", pa.bool_()),
+               pa.field("n_evals", pa.int64()), pa.field("n_evals_polish", pa.int64()),
+               pa.field("n_evals_intervals", pa.int64()),
+               pa.field("identifier_time", pa.float64()), pa.field("time", pa.float64()),
+               pa.field("stable", pa.bool_()), pa.field("seed", pa.int64()),
+               pa.field("error", pa.string())]
+    units = {"true_noise_std": "rad", "est_noise_std": "rad", "cost": "objective (normalised)",
+             "cost_true": "objective at the true parameters", "identifier_time": "s",
+             "time": "s (identify call, intervals included)"}
+    for col in QUANTITY_COLUMNS.values():
+        for p in ("true", "est", "err", "low", "high"):
+            units[f"{p}_{col}"] = "s"
+    return pa.schema([f.with_metadata({"unit": units[f.name]}) if f.name in units else f
+                      for f in fields])
+
+
+@dataclass(frozen=True)
+class IdentificationCampaignResult:
+    """Outcome of :func:`identify_dataset`.
+
+    Attributes
+    ----------
+    path : Path
+        The ``identification.parquet`` written.
+    table : pyarrow.Table
+        Its rows: one per (episode, method, objective).
+    tasks_run, tasks_reused : int
+        Tasks computed by this call, and finished tasks found from an interrupted run.
+    seconds : float
+        Wall time of the call [s].
+    executor : str
+    """
+
+    path: Path
+    spec: IdentificationSpec
+    table: Any
+    tasks_run: int
+    tasks_reused: int
+    seconds: float
+    executor: str
+
+    @property
+    def episodes_per_second(self) -> float:
+        """Episodes identified per second of wall time (every method × objective included)."""
+        n = len(self.spec.episode_ids) * self.tasks_run / max(self.spec.n_tasks(), 1)
+        return n / self.seconds if self.seconds > 0 else 0.0
+
+    def __str__(self) -> str:
+        lines = [f"{self.path}: {self.table.num_rows} identifications of "
+                 f"{len(self.spec.episode_ids)} episodes ({', '.join(self.spec.methods)} x "
+                 f"{', '.join(self.spec.objectives)}); {self.tasks_run} task(s) run, "
+                 f"{self.tasks_reused} reused, {self.seconds:.1f} s with {self.executor}"]
+        if self.tasks_run:
+            lines.append(f"throughput {self.episodes_per_second:.3f} episodes/s (all methods)")
+        lines.append(identification_summary(self.table))
+        return "\n".join(lines)
+
+
+def identification_summary(source: Any, by: Sequence[str] = ("method", "objective", "level")
+                           ) -> str:
+    """Text table of an identification campaign: per group, n, bias ± sd of the errors [ms] of
+    T_p, T_h, t_d and the combinations, 95 % interval coverage, median evaluations and time."""
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(source) if isinstance(source, str | Path) else source
+    cols = {c: table.column(c).to_numpy(zero_copy_only=False) for c in table.column_names}
+    keys = list(zip(*(cols[b] for b in by)))
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    for i, k in enumerate(keys):
+        groups.setdefault(tuple(k), []).append(i)
+    qs = list(QUANTITY_COLUMNS.values())
+    head = "".join(f"{b:<10}" for b in by) + f"{'n':>5}" + "".join(
+        f"{'err ' + q + ' [ms]':>21}" for q in qs) + f"{'cover Tp,Th,td':>16}{'evals':>8}" \
+        f"{'s/ep':>7}"
+    lines = [head]
+    failed = np.array([e is not None for e in cols["error"]]) if "error" in cols else \
+        np.zeros(len(keys), dtype=bool)
+    for k, idx in groups.items():
+        ix = np.asarray(idx)
+        nfail = int(failed[ix].sum())
+        ix = ix[~failed[ix]]
+        if len(ix) == 0:
+            lines.append("".join(f"{x!s:<10}" for x in k) + f"{0:>5}  (all {nfail} failed)")
+            continue
+        parts = []
+        for q in qs:
+            e = 1000 * cols[f"err_{q}"][ix].astype(float)
+            sd = float(np.std(e, ddof=1)) if len(e) > 1 else 0.0
+            parts.append(f"{float(np.mean(e)):+9.1f} ± {sd:7.1f}  ")
+        cov = []
+        for q in ("Tp", "Th", "td"):
+            c = [x for x in cols[f"covered_{q}"][ix] if x is not None]
+            cov.append(f"{100 * np.mean(c):.0f}" if c else "-")
+        lines.append("".join(f"{x!s:<10}" for x in k) + f"{len(ix):>5}" + "".join(
+            f"{p:>21}" for p in parts) + f"{'/'.join(cov) + ' %':>16}"
+            f"{int(np.median(cols['n_evals'][ix])):>8}"
+            f"{float(np.median(cols['time'][ix])):>7.2f}"
+            + (f"  ({nfail} failed)" if nfail else ""))
+    if failed.any():
+        first = next(e for e in cols["error"] if e is not None)
+        lines.append(f"{int(failed.sum())} identification(s) failed (column 'error'); first: "
+                     f"{first}")
+    return "\n".join(lines)
+
+
+def identify_dataset(path: str | Path, methods: Sequence[str] = ("rcqga",),
+                     objectives: Sequence[str] = ("ml",), *, seed: int = 0,
+                     budget: int | None = None, intervals: str | None = "auto",
+                     polish: bool = False, options: Mapping[str, Any] | None = None,
+                     filters: Mapping[str, Any] | None = None,
+                     ids: Iterable[int] | None = None, limit: int | None = None,
+                     out: str | Path | None = None, episodes_per_task: int = 4,
+                     executor: Any = None, workers: int | None = None,
+                     scheduler: str | None = None, progress: bool = True,
+                     identifier: Callable[..., Any] | None = None, on_error: str = "record"
+                     ) -> IdentificationCampaignResult:
+    """Identify every selected episode of a dataset with each method and objective.
+
+    Parameters
+    ----------
+    path : path
+        A dataset directory written by :func:`fatigue_sim.dataset.generate` (its checksums are
+        verified first).
+    methods, objectives : sequence of str
+        Identification methods (``"rcqga"``, ``"qga"``, ``"ga"``, ``"cmaes"``, ``"de"``,
+        ``"lsq"``, ...) and objectives (``"ml"``, ``"paper"``); every combination is run.
+    seed : int
+        Root seed; episode e gets ``SeedSequence(seed, spawn_key=(e,))``'s first 63 bits.
+    budget, intervals, polish, options
+        Passed to ``identify`` (``None``: its defaults).
+    filters, ids, limit
+        Episode selection (:meth:`fatigue_sim.dataset.Dataset.select` keywords, explicit ids,
+        then at most the first ``limit``).
+    out : path, optional
+        Output file (default ``<path>/identification.parquet``). Tasks finished before an
+        interruption are kept in ``<out>.parts/`` and reused when the same campaign runs again;
+        a different campaign for an existing ``out`` is refused.
+    episodes_per_task : int
+        Episodes per unit of work.
+    executor, workers, scheduler, progress
+        As for :func:`fatigue_sim.dataset.generate`.
+    on_error : {"record", "raise"}
+        ``"record"`` (default): an identification that raises is kept as a row with its
+        ``error`` message and no estimate, and the campaign goes on; ``"raise"``: stop (finished
+        tasks are kept for a resume).
+    identifier : callable, optional
+        Instead of :func:`fatigue_sim.identification.identify`, any callable with its signature
+        ``(record, road, vehicle, *, method, objective, seed, **kw)`` returning an object with
+        ``params`` (dict Tp, Th, td), ``cost``, ``n_evals`` and optionally ``intervals``,
+        ``sigma``, ``wall_time``, ``stability`` (picklable for process executors).
+
+    Returns
+    -------
+    IdentificationCampaignResult
+    """
+    import concurrent.futures as cf
+    import contextlib
+    import time
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from tqdm.auto import tqdm
+
+    from . import __version__
+    from .dataset import DatasetError, _locked, _parquet_bytes, _write_atomic, load
+    from .executors import open_executor
+
+    t_start = time.perf_counter()
+    ds = load(path, verify="full")
+    sel = ds.select(ids, **dict(filters or {}))
+    if limit is not None:
+        sel = sel[:check_int("limit", limit, 1, None)]
+    opts = tuple(sorted((options or {}).items()))
+    spec = IdentificationSpec(
+        methods=tuple(methods), objectives=tuple(objectives), seed=seed, budget=budget,
+        intervals=intervals, polish=polish, options=opts,
+        episode_ids=tuple(int(i) for i in sel), episodes_per_task=episodes_per_task,
+        on_error=on_error,
+        identifier=("fatigue_sim.identification.identify" if identifier is None else
+                    f"{getattr(identifier, '__module__', '?')}."
+                    f"{getattr(identifier, '__qualname__', repr(identifier))}"))
+    if identifier is None:
+        _resolve(spec.identifier)  # a clear error now rather than in every worker
+    target = Path(out) if out is not None else ds.path / IDENTIFICATION_NAME
+    target = target.expanduser().absolute()
+    parts_dir = target.with_name(target.name + ".parts")
+    meta = {"format": IDENTIFICATION_FORMAT, "package_version": __version__,
+            "dataset": str(ds.path), "campaign": ds.spec.to_dict(),
+            "dataset_episodes_sha256": ds.files["episodes.parquet"]["sha256"],
+            "identification": spec.to_dict()}
+    key = json.dumps({k: meta[k] for k in ("dataset_episodes_sha256", "identification")},
+                     sort_keys=True, default=str)
+    with _locked(ds.path):
+        if target.exists():
+            old = _read_ident_meta(target)
+            old_key = json.dumps({k: old.get(k) for k in ("dataset_episodes_sha256",
+                                                          "identification")},
+                                 sort_keys=True, default=str)
+            if old_key == key:
+                table = pq.read_table(target)
+                return IdentificationCampaignResult(target, spec, table, 0, spec.n_tasks(),
+                                                    time.perf_counter() - t_start,
+                                                    "nothing (already complete)")
+            raise DatasetError(f"{target} holds a different identification campaign: choose "
+                               f"another out= / --out file, or delete it")
+        parts_dir.mkdir(parents=True, exist_ok=True)
+        spec_file = parts_dir / "campaign.json"
+        if spec_file.exists():
+            try:
+                same = json.loads(spec_file.read_text()).get("key") == key
+            except (OSError, json.JSONDecodeError):
+                same = False
+            if not same:
+                raise DatasetError(f"{parts_dir} holds the unfinished tasks of a different "
+                                   f"identification campaign: finish it with the same "
+                                   f"settings, or delete the folder")
+        else:
+            _write_atomic(spec_file, (json.dumps({"key": key}) + "\n").encode(), fsync=True)
+        done: dict[int, Any] = {}
+        for t in range(spec.n_tasks()):
+            f = parts_dir / f"task-{t:06d}.parquet"
+            if f.is_file():
+                with contextlib.suppress(OSError, pa.ArrowException):
+                    done[t] = pq.read_table(f, schema=_ident_schema())
+        for stale in parts_dir.glob(".*.tmp"):
+            with contextlib.suppress(OSError):
+                stale.unlink()
+        reused = len(done)
+        pending = [t for t in range(spec.n_tasks()) if t not in done]
+        with open_executor(executor, workers, scheduler, max_tasks=max(len(pending), 1)
+                           ) as handle:
+            bar = tqdm(total=len(spec.episode_ids), initial=sum(
+                len(spec.task_ids(t)) for t in done), desc="identify", unit="ep",
+                disable=not progress)
+            window = max(1, 2 * handle.workers)
+            todo = iter(pending)
+            inflight: dict[cf.Future, int] = {}
+
+            def fill() -> None:
+                while len(inflight) < window:
+                    t = next(todo, None)
+                    if t is None:
+                        return
+                    job = _IdentTask(str(ds.path), spec, t, str(parts_dir), identifier,
+                                     handle.pin_in_task)
+                    inflight[handle.executor.submit(_run_ident_task, job)] = t
+
+            try:
+                fill()
+                while inflight:
+                    fin, _ = cf.wait(inflight, return_when=cf.FIRST_COMPLETED)
+                    for fut in fin:
+                        t = inflight.pop(fut)
+                        done[t] = pa.Table.from_pylist(fut.result(), schema=_ident_schema())
+                        bar.update(len(spec.task_ids(t)))
+                    fill()
+            except BaseException as exc:
+                for fut in inflight:
+                    fut.cancel()
+                bar.close()
+                if isinstance(exc, KeyboardInterrupt | SystemExit):
+                    raise
+                n = len(done)
+                tail = (f"{n} of {spec.n_tasks()} tasks are complete and kept in {parts_dir}; "
+                        f"re-run the same command to resume")
+                if isinstance(exc, OSError):
+                    raise OSError(exc.errno, f"{exc.strerror or exc}; {tail}") from exc
+                raise DatasetError(f"identification failed ({type(exc).__name__}: {exc}); "
+                                   f"{tail}") from exc
+            bar.close()
+            description = handle.description
+        table = pa.concat_tables([done[t] for t in range(spec.n_tasks())])
+        table = table.replace_schema_metadata({b"fatigue_sim": json.dumps(
+            meta, default=str).encode()})
+        _write_atomic(target, _parquet_bytes(table, 1 << 20, compression="zstd"), fsync=True)
+        for f in parts_dir.iterdir():
+            with contextlib.suppress(OSError):
+                f.unlink()
+        with contextlib.suppress(OSError):
+            parts_dir.rmdir()
+    return IdentificationCampaignResult(target, spec, table, len(pending), reused,
+                                        time.perf_counter() - t_start, description)
+
+
+def _read_ident_meta(path: Path) -> dict[str, Any]:
+    import pyarrow.parquet as pq
+
+    from .dataset import DatasetError
+
+    try:
+        raw = (pq.read_schema(path).metadata or {}).get(b"fatigue_sim")
+        meta = json.loads(raw) if raw else {}
+    except Exception as exc:
+        raise DatasetError(f"{path} is unreadable ({exc}): delete it and run again") from None
+    if meta.get("format") != IDENTIFICATION_FORMAT:
+        raise DatasetError(f"{path} is not a fatigue_sim identification campaign")
+    return meta
