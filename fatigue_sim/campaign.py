@@ -1138,7 +1138,7 @@ def identify_dataset(path: str | Path, methods: Sequence[str] = ("rcqga",),
             bar = tqdm(total=len(spec.episode_ids), initial=sum(
                 len(spec.task_ids(t)) for t in done), desc="identify", unit="ep",
                 disable=not progress)
-            window = max(1, 2 * handle.workers)
+            window = 1 if handle.kind == "inline" else max(1, 2 * handle.workers)
             todo = iter(pending)
             inflight: dict[cf.Future, int] = {}
 
@@ -1161,8 +1161,11 @@ def identify_dataset(path: str | Path, methods: Sequence[str] = ("rcqga",),
                         bar.update(len(spec.task_ids(t)))
                     fill()
             except BaseException as exc:
-                for fut in inflight:
-                    fut.cancel()
+                for fut, t in inflight.items():  # keep what finished (on disk already)
+                    if fut.done() and not fut.cancelled() and fut.exception() is None:
+                        done[t] = None
+                    else:
+                        fut.cancel()
                 bar.close()
                 if isinstance(exc, KeyboardInterrupt | SystemExit):
                     raise

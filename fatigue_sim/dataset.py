@@ -838,7 +838,8 @@ def _run_parts(handle: ExecutorHandle, spec: CampaignSpec, truth: _Truth, out: P
                unit="ep", disable=not progress, smoothing=0.1)
     t0 = time.perf_counter()
     steps = 0
-    window = max(1, 2 * handle.workers)  # parts in flight: bounded memory, early journaling
+    # parts in flight: bounded memory, early journaling (inline: one at a time)
+    window = 1 if handle.kind == "inline" else max(1, 2 * handle.workers)
     inflight: dict[cf.Future, int] = {}
 
     def fill() -> None:
