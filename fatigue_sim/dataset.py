@@ -50,13 +50,14 @@ from .campaign import CampaignSpec, load_campaign, make_road
 from .drivers import DriverParams, PreviewFollowerDriver
 from .executors import ExecutorHandle, open_executor
 from .fatigue import episode_top_speed, sample_driver_params
+from .preview import PreviewGrid
 from .road import Road
 from .simulate import DESCRIPTIONS, FIELDS, UNITS, Trajectory, simulate
 from .vehicle import VehicleParams
 
 __all__ = ["DATASET_FORMAT", "EPISODE_UNITS", "SCHEMA_VERSION", "STEP_UNITS", "Dataset",
            "DatasetError", "EpisodeRecord", "GenerationResult", "generate", "load",
-           "sample_episodes"]
+           "sample_episodes", "to_minari"]
 
 DATASET_FORMAT = "fatigue_sim.dataset"
 SCHEMA_VERSION = 1
@@ -379,11 +380,13 @@ class PartResult:
     max_abs_y: tuple[float, ...]
     max_abs_ay: tuple[float, ...]
     srr: tuple[float, ...]
-    seconds: float = 0.0
+    seconds: float = 0.0  # wall time in the worker [s]
+    cpu_seconds: float = 0.0  # CPU time of the worker process for this part [s]
 
     def to_json(self) -> str:
         d = dataclasses.asdict(self)
         d.pop("seconds")
+        d.pop("cpu_seconds")
         return json.dumps(d)
 
     @classmethod
@@ -457,6 +460,7 @@ def _parquet_bytes(table: pa.Table, row_group_size: int, **options: Any) -> pa.B
 def run_part(job: PartJob) -> PartResult:
     """Simulate the episodes of one part and write ``steps/part-NNNNN.parquet`` atomically."""
     t0 = time.perf_counter()
+    c0 = time.process_time()
     if job.pin_threads:
         import numba
 
@@ -486,7 +490,7 @@ def run_part(job: PartJob) -> PartResult:
         part=job.part, file=name, sha256=digest, bytes=data.size, rows=traj.batch_size *
         traj.n_steps, diverged_at=tuple(int(x) for x in traj.diverged_at),
         **{k: tuple(float(x) for x in v) for k, v in m.items()},
-        seconds=time.perf_counter() - t0)
+        seconds=time.perf_counter() - t0, cpu_seconds=time.process_time() - c0)
 
 
 def _warm_table(vehicle: VehicleParams, dt: float) -> bool:
@@ -516,6 +520,8 @@ class GenerationResult:
         (or building) the cars' T_p,min tables, ``seconds_sampling`` drawing the parameters.
     steps_generated : int
         Steps simulated and written by this call.
+    worker_cpu_seconds : float
+        CPU time the workers spent on those parts [s] (simulation, encoding, checksum, write).
     bytes_total : int
         Size of the dataset files [bytes].
     diverged : int
@@ -534,6 +540,7 @@ class GenerationResult:
     seconds_setup: float
     seconds_sampling: float
     steps_generated: int
+    worker_cpu_seconds: float
     bytes_total: int
     diverged: int
     max_redraw_rate: float
@@ -814,8 +821,9 @@ def generate(spec: CampaignSpec | str | Path, out_dir: str | Path, executor: Any
         with contextlib.suppress(OSError):
             (out / JOURNAL_NAME).unlink()
     steps = sum(known[p].rows for p in pending)
+    cpu = sum(known[p].cpu_seconds for p in pending)
     return _result(out, spec, manifest, len(pending), reused, steps, t_start, timings,
-                   handle.description)
+                   handle.description, cpu)
 
 
 def _warm_tables(handle: ExecutorHandle, spec: CampaignSpec) -> None:
@@ -907,12 +915,12 @@ def _complete_manifest(spec: CampaignSpec, truth: _Truth, files: dict[str, Any],
 
 def _result(out: Path, spec: CampaignSpec, manifest: Mapping[str, Any], generated: int,
             reused: int, steps: int, t_start: float, timings: tuple[float, float],
-            executor: str) -> GenerationResult:
+            executor: str, cpu: float = 0.0) -> GenerationResult:
     totals = manifest.get("totals", {})
     return GenerationResult(
         path=out, spec=spec, parts_generated=generated, parts_reused=reused,
         seconds=time.perf_counter() - t_start, seconds_setup=timings[0],
-        seconds_sampling=timings[1], steps_generated=steps,
+        seconds_sampling=timings[1], steps_generated=steps, worker_cpu_seconds=cpu,
         bytes_total=int(totals.get("bytes", 0)), diverged=int(totals.get("diverged", 0)),
         max_redraw_rate=float(totals.get("max_cell_redraw_rate", 0.0)), executor=executor)
 
@@ -1186,7 +1194,7 @@ class Dataset:
         return _summary_table(self.episodes, by)
 
     def to_minari(self, dataset_id: str, **kwargs: Any) -> Any:
-        """Export to a Minari dataset (see :func:`to_minari`)."""
+        """Export to a Minari dataset (see :func:`to_minari`; needs ``minari``)."""
         return to_minari(self, dataset_id, **kwargs)
 
 
@@ -1296,14 +1304,114 @@ def _summary_table(episodes: pa.Table, by: Sequence[str]) -> str:
 # --------------------------------------------------------------------------------------------
 # Minari export (optional)
 # --------------------------------------------------------------------------------------------
-def to_minari(dataset: Dataset | str | Path, dataset_id: str, **kwargs: Any) -> Any:
-    """Export a dataset to Minari (``pip install 'fatigue_sim[minari]'``).
+def to_minari(dataset: Dataset | str | Path, dataset_id: str, *,
+              ids: Iterable[int] | None = None, author: str | None = None,
+              description: str | None = None, data_format: str | None = None,
+              max_steering: float = 4.0, **filters: Any) -> Any:
+    """Export episodes to a Minari dataset for offline RL (``pip install minari``).
 
-    Not available in this build: raises ValueError with the install hint when minari is
-    missing.
+    Each episode is replayed in ``fatigue_sim/LaneFollowing-v0`` (float64 observations, the
+    campaign's dt, duration and preview grid) with the recorded steering as the actions
+    (``delta_sw / max_steering``), through ``minari.DataCollector``. The reset options of each
+    episode are what reproduces it in the env (``road`` as JSON, ``vehicle``, ``speed``); its
+    ground truth and campaign cell (``episode_id``, ``profile``, ``level``, ``vehicle``,
+    ``road_kind``, ``repetition``, true ``Tp``, ``Th``, ``td``, ``noise_std``, ``diverged``) and
+    ``replay_max_abs_dy`` (the largest |y_env − y_recorded| [m], ~1e-12 for a faithful replay
+    without sensor noise) go to the episode metadata. Episodes whose car leaves the env's road
+    (|y| > half width) end there (terminated), as in the env.
+
+    Parameters
+    ----------
+    dataset : Dataset or path
+    dataset_id : str
+        Minari id, e.g. ``"fatigue_sim/paper-v0"`` (stored under ``$MINARI_DATASETS_PATH``).
+    ids, **filters
+        Episode selection (:meth:`Dataset.select`).
+    author, description
+        Passed to Minari.
+    data_format : {"arrow", "hdf5"}, optional
+        Minari storage (default ``"arrow"``: pyarrow is a dependency already).
+    max_steering : float
+        Steering-wheel angle of action ±1 [rad] (the env's).
+
+    Returns
+    -------
+    minari.MinariDataset
     """
     try:
-        import minari  # noqa: F401
+        import minari
+        from minari.data_collector import EpisodeBuffer
     except ImportError:
-        raise ValueError("to_minari needs the minari package: pip install minari") from None
-    raise NotImplementedError("to_minari: not implemented yet")
+        raise ValueError("to_minari needs the minari package: pip install 'minari[arrow]'"
+                         ) from None
+    import gymnasium as gym
+
+    from . import envs  # noqa: F401  (registers the env)
+
+    ds = dataset if isinstance(dataset, Dataset) else load(dataset)
+    spec = ds.spec
+    sel = ds.select(ids, **filters)
+    if len(sel) == 0:
+        raise ValueError("to_minari: the selection contains no episode")
+    kw: dict[str, Any] = {"dt": spec.dt, "duration": spec.duration, "dtype": "float64",
+                          "max_steering": max_steering}
+    if spec.preview != PreviewGrid():  # (the env spec then no longer round-trips to JSON)
+        kw["preview"] = spec.preview
+    env = gym.make("fatigue_sim/LaneFollowing-v0", **kw)
+    variants = {v.name for v in _builtin_variants()}
+    buffers, metas = [], []
+    try:
+        for n, i in enumerate(sel):
+            rec = ds.episode(int(i))
+            info = rec.info
+            options: dict[str, Any] = {"road": info["road_json"]}
+            if rec.vehicle.name in variants:
+                options["vehicle"] = rec.vehicle.name
+            else:  # a custom car: its parameters (the env takes VehicleParams)
+                options["vehicle"] = rec.vehicle
+            if spec.speed is not None:
+                options["speed"] = spec.speed
+            obs0, _ = env.reset(seed=int(i), options=options)
+            obs, acts, rews, terms, truncs = [obs0], [], [], [], []
+            dy = 0.0
+            for k in range(rec.n_steps):
+                a = np.array([rec.delta_sw[k] / max_steering])
+                o, r, term, trunc, step_info = env.step(a)
+                obs.append(o)
+                acts.append(a)
+                rews.append(r)
+                terms.append(term)
+                truncs.append(trunc)
+                if k + 1 < rec.n_steps:
+                    dy = max(dy, abs(step_info["y"] - float(rec.y[k + 1])))
+                if term or trunc:
+                    break
+            truncs[-1] = truncs[-1] or not terms[-1]
+            if not isinstance(options["vehicle"], str):
+                options["vehicle"] = rec.vehicle.to_dict()
+            buffers.append(EpisodeBuffer(id=n, seed=int(i), options=options,
+                                         observations=np.stack(obs), actions=np.stack(acts),
+                                         rewards=rews, terminations=terms, truncations=truncs))
+            metas.append({"episode_id": int(i), "profile": info["profile"],
+                          "level": info["level"], "vehicle": info["vehicle"],
+                          "road_kind": info["road_kind"], "repetition": info["repetition"],
+                          "Tp": info["Tp"], "Th": info["Th"], "td": info["td"],
+                          "noise_std": info["noise_std"], "diverged": info["diverged"],
+                          "replay_max_abs_dy": dy})
+        out = minari.create_dataset_from_buffers(
+            dataset_id=dataset_id, buffer=buffers, env=env,
+            algorithm_name="fatigue_sim preview-follower driver (recorded synthetic fatigue "
+            "campaign)", author=author,
+            description=description or f"{spec.describe()} (fatigue_sim dataset {ds.path})",
+            data_format=data_format or "arrow",
+            requirements=[f"fatigue_sim=={__version__}"])
+    finally:
+        env.close()
+    out.storage.update_episode_metadata(metas, range(len(metas)))
+    return out
+
+
+def _builtin_variants() -> tuple[VehicleParams, ...]:
+    from .vehicle import vehicle_variants
+
+    return vehicle_variants()

@@ -337,3 +337,25 @@ def test_cli_generate_info_print_spec(tmp_path, capsys):
     assert cli.main(["generate", "--campaign", str(tmp_path / "nope.toml"), "--out",
                      str(out)]) == 2
     assert "campaign file not found" in capsys.readouterr().err
+
+
+def test_to_minari_export_replays_the_episodes(tiny_ref, tmp_path, monkeypatch):
+    minari = pytest.importorskip("minari")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    ds = D.load(tiny_ref)
+    with pytest.warns(UserWarning):  # minari's advice on missing author/permalink
+        m = D.to_minari(ds, "fatigue_sim/tiny-v0", ids=[1, 14])
+    assert m.total_episodes == 2
+    meta = list(m.storage.get_episode_metadata([0, 1]))
+    for ep, md, i in zip(m.iterate_episodes(), meta, [1, 14]):
+        rec = ds.episode(i)
+        assert md["episode_id"] == i and md["level"] == rec.info["level"]
+        assert md["Tp"] == rec.truth.Tp and md["options"]["vehicle"] == rec.vehicle.name
+        assert md["replay_max_abs_dy"] < 1e-9  # the env reproduces the recorded trajectory
+        assert ep.observations.shape == (TINY.n_steps + 1, 68)
+        np.testing.assert_array_equal(ep.actions[:, 0] * 4.0, rec.delta_sw)
+        assert ep.truncations[-1] and not ep.terminations.any()
+    env = m.recover_environment()
+    obs, _ = env.reset(seed=1, options=meta[0]["options"])
+    np.testing.assert_array_equal(obs, next(m.iterate_episodes([0])).observations[0])
+    assert minari.list_local_datasets()
