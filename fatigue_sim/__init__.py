@@ -2,18 +2,21 @@
 
 Public entry points::
 
-    from fatigue_sim import Road, VehicleParams, DriverParams, simulate
+    from fatigue_sim import Road, VehicleParams, DriverParams, simulate, rollout
+    gymnasium.make("fatigue_sim/LaneFollowing-v0")   # registered on import
 """
 
-from .drivers import DriverParams, PreviewFollowerDriver
+__version__ = "0.1.0"  # first: submodules read it during package import
+
+from . import envs  # noqa: F401  (registers the Gymnasium environments)
+from .drivers import DriverParams, PreviewFollowerDriver, SectionDrivers
 from .preview import PreviewGrid, preview_profile
 from .road import Arc, Clothoid, Road, SpeedLimits, Straight
+from .rollout import rollout
 from .simulate import SensorNoise, Trajectory, simulate
 from .vehicle import VehicleParams, vehicle_variants
-from . import envs  # noqa: F401  (registers the Gymnasium environments)
-
-__version__ = "0.1.0"
 
 __all__ = ["Arc", "Clothoid", "DriverParams", "PreviewFollowerDriver", "PreviewGrid", "Road",
-           "SensorNoise", "SpeedLimits", "Straight", "Trajectory", "VehicleParams",
-           "__version__", "preview_profile", "simulate", "vehicle_variants"]
+           "SectionDrivers", "SensorNoise", "SpeedLimits", "Straight", "Trajectory",
+           "VehicleParams", "__version__", "preview_profile", "rollout", "simulate",
+           "vehicle_variants"]
