@@ -327,6 +327,23 @@ def _episodes_table(spec: CampaignSpec, truth: _Truth, results: Mapping[int, Par
     return table.cast(schema)
 
 
+def _pooled_redraws(spec: CampaignSpec, columns: Mapping[str, np.ndarray]
+                    ) -> list[dict[str, Any]]:
+    """Redraw rates per (profile, level, road kind), pooled over the vehicles: the car enters
+    the sampler only through the preview-grid check, so these estimate the same acceptance
+    probability from len(vehicles) times more draws than a single cell."""
+    out = []
+    for p, prof in enumerate(spec.profiles):
+        for lv, lev in enumerate(spec.levels):
+            for k, kind in enumerate(spec.road_kinds):
+                m = ((columns["profile_index"] == p) & (columns["level_index"] == lv)
+                     & (columns["road_kind_index"] == k))
+                n, r = int(m.sum()), int(columns["redraws"][m].sum())
+                out.append({"profile": prof, "level": lev, "road_kind": kind, "accepted": n,
+                            "redraws": r, "redraw_rate": r / (r + n)})
+    return out
+
+
 def _redraw_report(spec: CampaignSpec, columns: Mapping[str, np.ndarray]) -> list[dict[str, Any]]:
     """Per campaign cell: accepted draws, redraws and the redraw rate (with the reasons)."""
     ncell = spec.n_cells
@@ -527,7 +544,10 @@ class GenerationResult:
     diverged : int
         Episodes that diverged.
     max_redraw_rate : float
-        The largest per-cell redraw rate of the parameter sampler.
+        The largest per-cell redraw rate of the parameter sampler (from ``repetitions`` draws
+        per cell: noisy).
+    max_pooled_redraw_rate : float
+        The largest redraw rate per (profile, level, road kind) pooled over the vehicles.
     executor : str
         What ran the work.
     """
@@ -544,6 +564,7 @@ class GenerationResult:
     bytes_total: int
     diverged: int
     max_redraw_rate: float
+    max_pooled_redraw_rate: float
     executor: str
 
     @property
@@ -569,8 +590,10 @@ class GenerationResult:
                          f"(setup {self.seconds_setup:.1f} s, parameter sampling "
                          f"{self.seconds_sampling:.1f} s)")
         lines.append(f"{self.bytes_total / 1e6:.1f} MB on disk ({self.bytes_per_step:.1f} "
-                     f"bytes/step); {self.diverged} diverged episode(s); largest per-cell "
-                     f"redraw rate {100 * self.max_redraw_rate:.1f} %")
+                     f"bytes/step); {self.diverged} diverged episode(s); parameter redraw "
+                     f"rate at most {100 * self.max_pooled_redraw_rate:.1f} % per (profile, "
+                     f"level, road kind) pooled over vehicles ({100 * self.max_redraw_rate:.1f}"
+                     f" % in the worst single cell of {s.repetitions} draws)")
         return "\n".join(lines)
 
 
@@ -894,6 +917,7 @@ def _complete_manifest(spec: CampaignSpec, truth: _Truth, files: dict[str, Any],
                        table: pa.Table) -> dict[str, Any]:
     m = _base_manifest(spec)
     cells = _redraw_report(spec, truth.columns)
+    pooled = _pooled_redraws(spec, truth.columns)
     rates = [c["redraw_rate"] for c in cells]
     total = sum(v["bytes"] for v in files.values())
     m.update({
@@ -906,8 +930,10 @@ def _complete_manifest(spec: CampaignSpec, truth: _Truth, files: dict[str, Any],
                    "redraws": int(truth.columns["redraws"].sum()),
                    "max_cell_redraw_rate": max(rates),
                    "cells_above_max_redraw_rate": sum(
-                       r > spec.fatigue.max_redraw_rate for r in rates)},
+                       r > spec.fatigue.max_redraw_rate for r in rates),
+                   "max_pooled_redraw_rate": max(c["redraw_rate"] for c in pooled)},
         "redraw_rates": cells,
+        "redraw_rates_pooled_over_vehicles": pooled,
         "files": files,
     })
     return m
@@ -922,7 +948,9 @@ def _result(out: Path, spec: CampaignSpec, manifest: Mapping[str, Any], generate
         seconds=time.perf_counter() - t_start, seconds_setup=timings[0],
         seconds_sampling=timings[1], steps_generated=steps, worker_cpu_seconds=cpu,
         bytes_total=int(totals.get("bytes", 0)), diverged=int(totals.get("diverged", 0)),
-        max_redraw_rate=float(totals.get("max_cell_redraw_rate", 0.0)), executor=executor)
+        max_redraw_rate=float(totals.get("max_cell_redraw_rate", 0.0)),
+        max_pooled_redraw_rate=float(totals.get("max_pooled_redraw_rate", 0.0)),
+        executor=executor)
 
 
 # --------------------------------------------------------------------------------------------

@@ -58,10 +58,10 @@ def _cmd_generate(args: argparse.Namespace) -> int:
                    workers=args.workers, scheduler=args.scheduler)
     print(res)
     limit = spec.fatigue.max_redraw_rate
-    if res.max_redraw_rate > limit:
-        print(f"note: some cells' redraw rate exceeds {100 * limit:.0f} % in this sample; "
-              f"see `fatigue-sim info {args.out} --redraws` (per-cell rates from "
-              f"{spec.repetitions} draws are noisy)")
+    if res.max_pooled_redraw_rate > limit:
+        print(f"warning: the parameter sampler redraws more than {100 * limit:.0f} % of the "
+              f"draws of some (profile, level, road kind): retune the fatigue model (see "
+              f"`fatigue-sim info {args.out} --redraws`)")
     return 0
 
 
@@ -91,12 +91,16 @@ def _cmd_info(args: argparse.Namespace) -> int:
     by = tuple(args.by.split(",")) if args.by else ("level", "road_kind")
     print(ds.summary(by))
     cells = m["redraw_rates"]
+    pooled = m["redraw_rates_pooled_over_vehicles"]
     worst = max(cells, key=lambda c: c["redraw_rate"])
-    print(f"\nparameter sampler: {tot['redraws']} redraw(s) in all; largest per-cell redraw "
-          f"rate {100 * worst['redraw_rate']:.1f} % ({worst['profile']}, {worst['level']}, "
-          f"{worst['vehicle']}, {worst['road_kind']}); "
-          f"{tot['cells_above_max_redraw_rate']} of {len(cells)} cells above "
-          f"{100 * spec.fatigue.max_redraw_rate:.0f} % (from {spec.repetitions} draws each)")
+    wp = max(pooled, key=lambda c: c["redraw_rate"])
+    lim = 100 * spec.fatigue.max_redraw_rate
+    print(f"\nparameter sampler: {tot['redraws']} redraw(s) in all; pooled over vehicles the "
+          f"largest redraw rate is {100 * wp['redraw_rate']:.1f} % ({wp['profile']}, "
+          f"{wp['level']}, {wp['road_kind']}; {wp['accepted']} draws; limit {lim:.0f} %); "
+          f"per cell of {spec.repetitions} draws at most {100 * worst['redraw_rate']:.1f} % "
+          f"({worst['profile']}, {worst['level']}, {worst['vehicle']}, {worst['road_kind']}), "
+          f"{tot['cells_above_max_redraw_rate']} of {len(cells)} cells above {lim:.0f} %")
     if args.redraws:
         print(f"\n{'profile':<10}{'level':<10}{'vehicle':<24}{'road_kind':<17}{'redraws':>8}"
               f"{'rate':>8}  rejected by (Th, td, margin, preview)")

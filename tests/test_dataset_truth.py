@@ -155,3 +155,16 @@ def test_redraw_counts_are_what_was_drawn(stat):
         # DESIGN.md §3.4: every cell's redraw rate stays <= 20 % (here from 150 draws)
         assert c["redraw_rate"] <= fm.max_redraw_rate, c
     assert manifest["totals"]["redraws"] == int(cols["redraws"].sum()) > 0
+
+
+def test_pooled_redraw_rates(stat):
+    cols, manifest = stat
+    pooled = manifest["redraw_rates_pooled_over_vehicles"]
+    assert len(pooled) == 3 * 3 * 2
+    for c in pooled:
+        m = ((cols["level"] == c["level"]) & (cols["profile"] == c["profile"])
+             & (cols["road_kind"] == c["road_kind"]))
+        r = int(cols["redraws"][m].sum())
+        assert (c["accepted"], c["redraws"]) == (int(m.sum()), r)
+    assert manifest["totals"]["max_pooled_redraw_rate"] == max(c["redraw_rate"]
+                                                               for c in pooled)
