@@ -359,3 +359,25 @@ def test_to_minari_export_replays_the_episodes(tiny_ref, tmp_path, monkeypatch):
     obs, _ = env.reset(seed=1, options=meta[0]["options"])
     np.testing.assert_array_equal(obs, next(m.iterate_episodes([0])).observations[0])
     assert minari.list_local_datasets()
+
+
+def test_executor_arguments_are_checked(monkeypatch):
+    from fatigue_sim.executors import InlineExecutor, open_executor
+
+    monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
+    with pytest.raises(ValueError, match="needs a scheduler address"):
+        with open_executor("dask"):
+            pass
+    with pytest.raises(ValueError, match="executor must be one of local, dask, inline"):
+        with open_executor("threads"):
+            pass
+    with pytest.raises(ValueError, match="workers must be an integer >= 1"):
+        with open_executor(None, workers=0):
+            pass
+    with pytest.raises(ValueError, match="scheduler applies to executor 'dask' only"):
+        with open_executor("local", scheduler="tcp://x:1"):
+            pass
+    with open_executor(None, workers=4, max_tasks=1) as h:  # one part: no pool needed
+        assert isinstance(h.executor, InlineExecutor) and h.kind == "inline"
+    with pytest.raises(D.DatasetError, match="exists and is not a directory"):
+        D.generate(TINY, Path(__file__), workers=1, progress=False)
