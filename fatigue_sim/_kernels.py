@@ -69,6 +69,20 @@ def tf_coefficients_packed(p, u):
 # --------------------------------------------------------------------------------------------
 # road
 # --------------------------------------------------------------------------------------------
+@njit(inline="always", **_JIT)
+def hermite_xy(RX, RY, RTX, RTY, j, t, ds):
+    """Cubic Hermite position between knots j and j+1 at fraction t (the one formula)."""
+    t2 = t * t
+    omt = 1.0 - t
+    h00 = (1.0 + 2.0 * t) * omt * omt
+    h10 = t * omt * omt
+    h01 = t2 * (3.0 - 2.0 * t)
+    h11 = t2 * (t - 1.0)
+    x = h00 * RX[j] + h10 * ds * RTX[j] + h01 * RX[j + 1] + h11 * ds * RTX[j + 1]
+    y = h00 * RY[j] + h10 * ds * RTY[j] + h01 * RY[j + 1] + h11 * ds * RTY[j + 1]
+    return x, y
+
+
 @njit(**_JIT)
 def road_eval(RX, RY, RTX, RTY, off, n, ds, s):
     """Position (x, y) and tangent (dx/ds, dy/ds) of the centreline at station s."""
@@ -82,14 +96,8 @@ def road_eval(RX, RY, RTX, RTY, off, n, ds, s):
         return RX[j] + e * RTX[j], RY[j] + e * RTY[j], RTX[j], RTY[j]
     t = q - i
     j = off + i
+    x, y = hermite_xy(RX, RY, RTX, RTY, j, t, ds)
     t2 = t * t
-    omt = 1.0 - t
-    h00 = (1.0 + 2.0 * t) * omt * omt
-    h10 = t * omt * omt
-    h01 = t2 * (3.0 - 2.0 * t)
-    h11 = t2 * (t - 1.0)
-    x = h00 * RX[j] + h10 * ds * RTX[j] + h01 * RX[j + 1] + h11 * ds * RTX[j + 1]
-    y = h00 * RY[j] + h10 * ds * RTY[j] + h01 * RY[j + 1] + h11 * ds * RTY[j + 1]
     d00 = 6.0 * (t2 - t)
     d10 = 3.0 * t2 - 4.0 * t + 1.0
     d11 = 3.0 * t2 - 2.0 * t
