@@ -156,8 +156,7 @@ def _rollout_vector(env: Any, base: LaneFollowingVectorEnv, driver: Any, obs: np
     n = base.num_envs
     vehicles = tuple(info["vehicle"])
     if hasattr(driver, "bind"):
-        same = all(v == vehicles[0] for v in vehicles)
-        driver.bind(env, vehicle=vehicles[0] if same else None)
+        driver.bind(env, vehicle=vehicles)
     if _accepts_num_envs(driver):
         driver.reset(seed=dseed, num_envs=n)
     else:

@@ -108,13 +108,12 @@ def test_vector_rollout_rows_equal_single_rollouts():
                {"road": "large_curvature", "road_seed": 2, "speed": 12.0}]
     p = DriverParams(Tp=1.2, Th=0.12, td=0.24, noise_std=0.01)
     venv = LaneFollowingVectorEnv(num_envs=3, per_env=per_env, duration=6.0, dtype="float64")
-    # the driver's car model is fixed (default car) so that every row uses the same model
-    batch = rollout(venv, PreviewFollowerDriver(p, vehicle=vehicle_variant("default")), seed=4)
+    # a bare driver uses each row's true car (bind gets one per sub-env), as simulate does
+    batch = rollout(venv, PreviewFollowerDriver(p), seed=4)
     assert batch.batched and batch.batch_size == 3
     for i in range(3):
         env = gym.make(ENV_ID, duration=6.0, dtype="float64", **per_env[i])
-        ro = rollout(env, PreviewFollowerDriver(p, vehicle=vehicle_variant("default")),
-                     seed=4 + i)
+        ro = rollout(env, PreviewFollowerDriver(p), seed=4 + i)
         row = batch.episode(i)
         for f in FIELDS:
             np.testing.assert_array_equal(getattr(row, f), getattr(ro, f), err_msg=f)

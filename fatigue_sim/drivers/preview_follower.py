@@ -163,8 +163,7 @@ class PreviewFollowerDriver(BaseDriver):
                     ) -> tuple[np.ndarray, np.ndarray]:
         """Packed driver parameters and internal vehicle model for rows ``idx``."""
         dp = np.broadcast_to(self.packed(), (len(idx), K.N_DRV))
-        pv = np.broadcast_to(self.internal_vehicle(self._rt.vehicle).packed(),
-                             (len(idx), K.N_VEH))
+        pv = np.stack([self.internal_vehicle(self.vehicle_hint(int(i))).packed() for i in idx])
         return dp, pv
 
     def _init_rows(self, n: int, seeds: list[Any]) -> None:

@@ -200,9 +200,10 @@ class BaseDriver:
         target : env or ObservationLayout
             A lane-following environment (wrapped or not), its vector env, the highway-env
             adapter, or a layout.
-        vehicle : VehicleParams, optional
-            The true car, used only by drivers that have no vehicle model of their own (as
-            :func:`fatigue_sim.simulate` does for a bare preview-follower).
+        vehicle : VehicleParams or sequence of them, optional
+            The true car (one per row for a vector env), used only by drivers that have no
+            vehicle model of their own (as :func:`fatigue_sim.simulate` does for a bare
+            preview-follower).
         """
         rt = self._rt
         new = layout_of(target)
@@ -216,6 +217,15 @@ class BaseDriver:
     def _on_bind(self) -> None:
         """Hook: the layout or the true-vehicle hint changed."""
         self._rt.n = 0
+
+    def vehicle_hint(self, row: int) -> Any:
+        """The true car given to :meth:`bind` for ``row`` (None if none was given)."""
+        v = self._rt.vehicle
+        if isinstance(v, list | tuple):
+            if len(v) != self._rt.n and self._rt.n:
+                raise ValueError(f"bind(vehicle=...) gave {len(v)} cars for {self._rt.n} rows")
+            return v[row] if row < len(v) else None
+        return v
 
     @property
     def layout(self) -> ObservationLayout:

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import gymnasium as gym
+import numba
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding as gym_seeding
@@ -36,6 +37,7 @@ MAX_SPEED = 40.0  # m/s, the paper's limit
 OPTION_KEYS = ("road", "road_seed", "vehicle", "speed", "s0", "y0", "heading0")
 N_DRAWS = 6  # uniforms drawn at every reset: road, road seed, vehicle, speed, y0, ψ0
 INFO_KEYS = S.INFO_KEYS
+PARALLEL_MIN_ENVS = 256
 
 
 @dataclass(frozen=True)
@@ -730,8 +732,10 @@ class LaneFollowingVectorEnv(VectorEnv):
         Per-sub-env overrides of the scenario arguments (``road``, ``road_seed``, ``vehicle``,
         ``speed``, ``s0``, ``init_offset``, ``init_heading``), one dict per sub-env: each
         sub-env may have its own road, vehicle and speed.
-    parallel : bool
-        Step sub-envs in parallel threads (numba ``prange``); False steps them serially.
+    parallel : bool, optional
+        Step sub-envs in parallel threads (numba ``prange``) or serially; None (default) uses
+        threads from ``PARALLEL_MIN_ENVS`` (256) sub-envs on (below that, waking the threads
+        costs more than it saves, and much more on a busy machine).
     **kwargs
         As :class:`LaneFollowingEnv` (shared by all sub-envs).
 
@@ -752,7 +756,8 @@ class LaneFollowingVectorEnv(VectorEnv):
                                           "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, *, per_env: Sequence[dict[str, Any]] | None = None,
-                 parallel: bool = True, render_mode: str | None = None, **kwargs: Any) -> None:
+                 parallel: bool | None = None, render_mode: str | None = None,
+                 **kwargs: Any) -> None:
         self.num_envs = check_int("num_envs", num_envs, 1, 1_000_000)
         unknown = set(kwargs) - set(_DEFAULTS)
         if unknown:
@@ -784,7 +789,8 @@ class LaneFollowingVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.layout = self.settings.layout
-        self.parallel = bool(parallel)
+        self.parallel = (self.num_envs >= PARALLEL_MIN_ENVS and numba.get_num_threads() > 1
+                         if parallel is None else bool(parallel))
         self._core = _Core(self.num_envs, self.settings)
         self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
         self._prev_done = np.zeros(self.num_envs, dtype=np.bool_)
