@@ -1087,6 +1087,10 @@ def identify_dataset(path: str | Path, methods: Sequence[str] = ("rcqga",),
                     f"{getattr(identifier, '__qualname__', repr(identifier))}"))
     if identifier is None:
         _resolve(spec.identifier)  # a clear error now rather than in every worker
+        from .identification import IDENTIFIERS
+
+        for m in spec.methods:
+            check_choice("method", m, tuple(IDENTIFIERS))
     target = Path(out) if out is not None else ds.path / IDENTIFICATION_NAME
     target = target.expanduser().absolute()
     parts_dir = target.with_name(target.name + ".parts")

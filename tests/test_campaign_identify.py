@@ -146,3 +146,5 @@ def test_cli_identify_dataset_and_info(tiny, tmp_path, capsys):
     assert cli.main(["identify-dataset", str(ds), "--method", "lsq", "--level", "tired",
                      "--workers", "1", "--quiet"]) == 2
     assert "level='tired' matches no episode" in capsys.readouterr().err
+    assert cli.main(["identify-dataset", str(ds), "--method", "rcqgaa", "--quiet"]) == 2
+    assert "method must be one of" in capsys.readouterr().err
