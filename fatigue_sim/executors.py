@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from typing import Any
 
 __all__ = ["EXECUTOR_KINDS", "ExecutorHandle", "InlineExecutor", "default_workers",
-           "open_executor", "pin_threads"]
+           "open_executor", "pin_threads", "worker_threads"]
 
 EXECUTOR_KINDS = ("local", "dask", "inline")
 THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
@@ -76,6 +76,15 @@ def pin_threads(n: int = 1) -> None:
 
 def _init_worker() -> None:
     pin_threads(1)
+
+
+def worker_threads() -> dict[str, Any]:
+    """What a worker runs with: numba's thread count and the thread environment variables
+    (``executor.submit(worker_threads).result()`` checks a pool)."""
+    import numba
+
+    return {"numba": numba.get_num_threads(), "pid": os.getpid(),
+            **{v: os.environ.get(v) for v in THREAD_ENV}}
 
 
 def _mp_context() -> multiprocessing.context.BaseContext:

@@ -381,3 +381,14 @@ def test_executor_arguments_are_checked(monkeypatch):
         assert isinstance(h.executor, InlineExecutor) and h.kind == "inline"
     with pytest.raises(D.DatasetError, match="exists and is not a directory"):
         D.generate(TINY, Path(__file__), workers=1, progress=False)
+
+
+def test_local_workers_run_single_threaded():
+    from fatigue_sim.executors import open_executor, worker_threads
+
+    with open_executor(None, workers=2) as h:
+        assert h.kind == "local" and h.workers == 2
+        seen = [h.executor.submit(worker_threads).result() for _ in range(4)]
+    for w in seen:
+        assert w["numba"] == 1 and w["OMP_NUM_THREADS"] == "1"
+        assert w["OPENBLAS_NUM_THREADS"] == "1" and w["pid"] != os.getpid()
