@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 EXTRAS ?= test
 
-.PHONY: demo test lint bench install clean
+.PHONY: demo test lint bench bench-dataset install clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,9 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python scripts/bench_sim.py
+
+bench-dataset: $(STAMP)
+	$(BIN)/python scripts/bench_dataset.py
 
 clean:
 	rm -rf $(VENV) demo_output .pytest_cache

@@ -12,8 +12,12 @@ from .simulate import Trajectory
 
 
 def rms_lateral_offset(traj: Trajectory, skip: float = 0.0) -> np.ndarray:
-    """Root-mean-square lateral offset [m] after the first ``skip`` seconds (SDLP-like)."""
-    k0 = int(round(skip / traj.dt))
+    """Root-mean-square lateral offset [m] after the first ``skip`` seconds (SDLP-like).
+
+    An episode no longer than ``skip`` keeps its last half (never an empty mean, never NaN).
+    """
+    skip = check_scalar("skip", skip, 0.0, None, unit="s")
+    k0 = min(int(round(skip / traj.dt)), traj.n_steps // 2)
     y = np.atleast_2d(traj.y)[:, k0:]
     out = np.sqrt(np.mean(y * y, axis=1))
     return out if traj.batched else out[0]

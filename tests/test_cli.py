@@ -95,3 +95,12 @@ def test_trajectory_writers_round_trip(tmp_path):
         np.testing.assert_array_equal(y, tr.y)
     s = tr.summary()
     assert s["rms_y"].shape == (2,) and not s["diverged"].any()
+
+
+def test_metrics_on_a_very_short_episode_are_finite():
+    from fatigue_sim import DriverParams, VehicleParams, simulate
+
+    tr = simulate(Road.preset("gentle", seed=0), VehicleParams(),
+                  DriverParams(1.4, 0.1, 0.2, 0.01), duration=1.0, seed=0)
+    for value in tr.summary().values():
+        assert np.all(np.isfinite(value))
