@@ -372,8 +372,9 @@ def read_record(path: str | os.PathLike[str], road: Road | None = None, *,
         k = int(np.flatnonzero(dts <= 0)[0])
         raise ValueError(f"{path.name}: column 't' must be strictly increasing (row {k + 1}: "
                          f"t = {t[k + 1]:g} s after {t[k]:g} s)")
+    # an inferred step is rounded to 12 significant digits (t = k·0.01 gives exactly 0.01)
     dt = float(meta.get("dt")) if isinstance(meta, dict) and meta.get("dt") else \
-        float(np.median(dts))
+        float(f"{np.median(dts):.12g}")
     if np.max(np.abs(dts - dt)) > 1e-6 * max(dt, 1e-9) + 1e-9:
         k = int(np.argmax(np.abs(dts - dt)))
         raise ValueError(f"{path.name}: column 't' must be uniformly sampled (dt = {dt:g} s; "

@@ -1,0 +1,44 @@
+"""Identification of the driver parameters (T_p, T_h, t_d) from records (DESIGN.md §4).
+
+>>> from fatigue_sim.identification import identify
+>>> res = identify(record, road, vehicle, method="rcqga", seed=0)   # doctest: +SKIP
+>>> res.params, res.intervals["Tp"], res.n_evals                      # doctest: +SKIP
+
+Modules: :mod:`.objective` (the open-loop replay, ``"ml"`` and ``"paper"`` objectives),
+:mod:`.base` (identifier protocol, evaluation counter, registry, :func:`minimize`),
+:mod:`.rcqga` (the paper's RCQGA), :mod:`.qga` (Han & Kim's QGA), :mod:`.baselines` (GA, CMA-ES,
+DE, least squares, random search), :mod:`.uncertainty` (profile likelihood, Wald, bootstrap,
+whiteness), :mod:`.identify` (:func:`identify` and its result), :mod:`.cli`.
+"""
+
+from .base import (
+    IDENTIFIERS,
+    BudgetExhausted,
+    EvaluationCounter,
+    Identifier,
+    Problem,
+    get_identifier,
+    minimize,
+    register_identifier,
+)
+from .baselines import CMAES, DE, GA, LSQ, RandomSearch
+from .identify import IdentificationResult, identify, polish_estimate, stability_verdict
+from .objective import (
+    CHANNELS,
+    DEFAULT_BOUNDS,
+    OBJECTIVES,
+    PARAM_NAMES,
+    ObjectiveConfig,
+    ReplayObjective,
+)
+from .qga import QGA, QGAOptions
+from .rcqga import RCQGA, RCQGAOptions, RCQGAState
+from .records import as_record, as_records
+from .uncertainty import QUANTITIES, Interval
+
+__all__ = ["CHANNELS", "CMAES", "DE", "DEFAULT_BOUNDS", "GA", "IDENTIFIERS", "LSQ", "OBJECTIVES",
+           "PARAM_NAMES", "QGA", "QUANTITIES", "RCQGA", "BudgetExhausted", "EvaluationCounter",
+           "IdentificationResult", "Identifier", "Interval", "ObjectiveConfig", "Problem",
+           "QGAOptions", "RCQGAOptions", "RCQGAState", "RandomSearch", "ReplayObjective",
+           "as_record", "as_records", "get_identifier", "identify", "minimize",
+           "polish_estimate", "register_identifier", "stability_verdict"]

@@ -1,0 +1,332 @@
+"""The identifier protocol, the one evaluation counter, the registry and :func:`minimize`.
+
+Modelled on :func:`scipy.optimize.differential_evolution`: a plain function over solver classes,
+results as :class:`scipy.optimize.OptimizeResult`, ``callback(intermediate_result)``, ``rng`` and a
+map-like ``workers``. An identifier is a class with a ``name``, an ``Options`` frozen dataclass
+(every setting with a documented default; unknown keywords are rejected) and a method::
+
+    def run(self, problem: Problem) -> None
+
+that asks ``problem.evaluate(X)`` (a population (P, D) → costs (P,)) and, if it wants them,
+``problem.residuals(X)`` (→ (P, m) residual vectors whose sum of squares is the cost). Both go
+through one :class:`EvaluationCounter`, which counts *every* evaluation (a library's own counter
+misses finite-difference calls), refuses a batch that would exceed the budget (raising
+:class:`BudgetExhausted`, so ``n_evals ≤ budget`` always), keeps the best point and the history,
+and calls the callback. Population identifiers also offer ``ask()``/``tell()`` (like pycma).
+
+Register your own with :func:`register_identifier`; :func:`minimize` runs any registered one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Iterable
+from typing import Any, ClassVar
+
+import numpy as np
+from scipy.optimize import OptimizeResult
+
+from .._validate import check_int
+
+
+class BudgetExhausted(Exception):
+    """Raised by the counter when a batch would exceed the evaluation budget."""
+
+
+class StopIdentification(Exception):
+    """Raised by the counter when the callback asks to stop."""
+
+
+class EvaluationCounter:
+    """Counts every objective evaluation, enforces the budget and records the history.
+
+    Parameters
+    ----------
+    fun : callable
+        ``fun(X) -> costs`` for X of shape (P, D) (``vectorized=True``), else ``fun(x) -> float``.
+    budget : int
+        Maximum number of evaluations (each row of X, each residual vector counts one).
+    residuals : callable, optional
+        ``residuals(X) -> (P, m)`` with ``sum(res**2, axis=1) == fun(X)``.
+    vectorized : bool
+        Whether ``fun`` takes a whole population.
+    workers : map-like, optional
+        ``workers(f, iterable)`` used to evaluate a non-vectorised ``fun`` row by row (e.g.
+        ``multiprocessing.Pool().map``); default the builtin ``map``.
+    callback : callable, optional
+        ``callback(intermediate_result)`` after each batch (generation), with an OptimizeResult
+        holding ``x, fun, nfev, nit``; returning True stops the identifier.
+    """
+
+    def __init__(self, fun: Callable[..., Any], budget: int, *,
+                 residuals: Callable[[np.ndarray], np.ndarray] | None = None,
+                 vectorized: bool = True, workers: Callable[..., Iterable[Any]] | None = None,
+                 callback: Callable[[OptimizeResult], Any] | None = None) -> None:
+        self.fun = fun
+        self.budget = check_int("budget", budget, 1)
+        self._residuals = residuals
+        self.vectorized = vectorized
+        self.workers = workers or map
+        self.callback = callback
+        self.n_evals = 0
+        self.n_batches = 0
+        self.best_x: np.ndarray | None = None
+        self.best_f = np.inf
+        self.first_batch_best = np.inf
+        self._trace: list[np.ndarray] = []
+        self.gen_nfev: list[int] = []
+        self.gen_best: list[float] = []
+        self.stopped_by_callback = False
+
+    @property
+    def remaining(self) -> int:
+        return self.budget - self.n_evals
+
+    def _reserve(self, n: int) -> None:
+        if self.stopped_by_callback:
+            raise StopIdentification
+        if n > self.remaining:
+            raise BudgetExhausted(f"{n} evaluations requested, {self.remaining} left")
+
+    def _record(self, X: np.ndarray, f: np.ndarray) -> None:
+        f = np.where(np.isfinite(f), f, np.inf)
+        self.n_evals += len(f)
+        run = np.minimum.accumulate(np.concatenate(([self.best_f], f)))[1:]
+        self._trace.append(run)
+        k = int(np.argmin(f))
+        if f[k] < self.best_f:
+            self.best_f = float(f[k])
+            self.best_x = np.array(X[k], dtype=float)
+        if self.n_batches == 0:
+            self.first_batch_best = float(np.min(f))
+        self.n_batches += 1
+        self.gen_nfev.append(self.n_evals)
+        self.gen_best.append(self.best_f)
+        if self.callback is not None:
+            res = OptimizeResult(x=None if self.best_x is None else self.best_x.copy(),
+                                 fun=self.best_f, nfev=self.n_evals, nit=self.n_batches)
+            try:
+                stop = self.callback(res)
+            except StopIteration:
+                stop = True
+            if stop:
+                self.stopped_by_callback = True
+
+    def evaluate(self, X: Any) -> np.ndarray:
+        """Costs of a population X (P, D); counts P evaluations."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        self._reserve(X.shape[0])
+        if self.vectorized:
+            f = np.asarray(self.fun(X), dtype=float).reshape(-1)
+        else:
+            f = np.array(list(self.workers(self.fun, list(X))), dtype=float).reshape(-1)
+        if f.shape[0] != X.shape[0]:
+            raise ValueError(f"the objective returned {f.shape[0]} values for {X.shape[0]} "
+                             f"points")
+        self._record(X, f)
+        return f
+
+    __call__ = evaluate
+
+    @property
+    def has_residuals(self) -> bool:
+        return self._residuals is not None
+
+    def residuals(self, X: Any) -> np.ndarray:
+        """Residual vectors (P, m) of a population; counts P evaluations."""
+        if self._residuals is None:
+            raise ValueError("this problem has no residual function")
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        self._reserve(X.shape[0])
+        R = np.atleast_2d(np.asarray(self._residuals(X), dtype=float))
+        self._record(X, np.einsum("ij,ij->i", R, R))
+        return R
+
+    def history(self) -> dict[str, np.ndarray]:
+        """Best cost so far after each evaluation and after each batch (generation)."""
+        per_eval = np.concatenate(self._trace) if self._trace else np.empty(0)
+        return {"best_per_eval": per_eval, "nfev_per_generation": np.array(self.gen_nfev),
+                "best_per_generation": np.array(self.gen_best)}
+
+
+class Problem:
+    """What an identifier sees: bounds, dimension, the counted objective and its rng."""
+
+    def __init__(self, counter: EvaluationCounter, bounds: np.ndarray, rng: np.random.Generator,
+                 x0: np.ndarray | None = None) -> None:
+        self.counter = counter
+        self.bounds = bounds
+        self.lower = bounds[:, 0].copy()
+        self.upper = bounds[:, 1].copy()
+        self.dim = bounds.shape[0]
+        self.rng = rng
+        self.x0 = x0
+        self.message = ""
+        self.nit = 0
+        self.extra: dict[str, Any] = {}
+
+    def evaluate(self, X: Any) -> np.ndarray:
+        return self.counter.evaluate(X)
+
+    def residuals(self, X: Any) -> np.ndarray:
+        return self.counter.residuals(X)
+
+    @property
+    def has_residuals(self) -> bool:
+        return self.counter.has_residuals
+
+    @property
+    def remaining(self) -> int:
+        return self.counter.remaining
+
+    def to_unit(self, X: np.ndarray) -> np.ndarray:
+        return (np.asarray(X) - self.lower) / (self.upper - self.lower)
+
+    def from_unit(self, Z: np.ndarray) -> np.ndarray:
+        return self.lower + np.asarray(Z) * (self.upper - self.lower)
+
+    def seed_int(self) -> int:
+        """A 31-bit integer seed drawn from the rng, for libraries that want one."""
+        return int(self.rng.integers(1, 2**31 - 1))
+
+
+@dataclasses.dataclass(frozen=True)
+class NoOptions:
+    """An identifier without options."""
+
+
+class Identifier:
+    """Base class of identifiers: subclasses set ``name``, ``Options`` and implement ``run``.
+
+    ``default_budget(options)`` gives the budget used when none is given.
+    """
+
+    name: ClassVar[str] = ""
+    Options: ClassVar[type] = NoOptions
+    population_based: ClassVar[bool] = True
+
+    def __init__(self, **options: Any) -> None:
+        valid = {f.name for f in dataclasses.fields(self.Options)}
+        unknown = set(options) - valid
+        if unknown:
+            raise ValueError(f"unknown option(s) {sorted(unknown)} for method {self.name!r}; "
+                             f"valid: {sorted(valid)}")
+        self.options = self.Options(**options)
+
+    def default_budget(self) -> int:
+        return 45_090
+
+    def run(self, problem: Problem) -> None:  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+IDENTIFIERS: dict[str, type[Identifier]] = {}
+"""Registry of identifiers by name (see :func:`register_identifier`)."""
+
+
+def register_identifier(cls: type[Identifier]) -> type[Identifier]:
+    """Class decorator adding an :class:`Identifier` subclass to :data:`IDENTIFIERS`."""
+    if not (isinstance(cls, type) and issubclass(cls, Identifier)) or not cls.name:
+        raise ValueError("register_identifier needs an Identifier subclass with a name")
+    IDENTIFIERS[cls.name] = cls
+    return cls
+
+
+def get_identifier(method: str | Identifier, **options: Any) -> Identifier:
+    """An identifier instance by registered name (with options), or the instance itself."""
+    if isinstance(method, Identifier):
+        if options:
+            raise ValueError("options cannot be given with an Identifier instance")
+        return method
+    if method not in IDENTIFIERS:
+        raise ValueError(f"method must be one of {', '.join(sorted(IDENTIFIERS))}, got "
+                         f"{method!r}")
+    return IDENTIFIERS[method](**options)
+
+
+def as_rng(rng: Any) -> np.random.Generator:
+    """A numpy Generator from a Generator, an int seed, a SeedSequence or None."""
+    if isinstance(rng, np.random.Generator):
+        return rng
+    if rng is None or isinstance(rng, int | np.integer | np.random.SeedSequence):
+        if isinstance(rng, int | np.integer) and (isinstance(rng, bool) or rng < 0):
+            raise ValueError(f"rng seed must be a non-negative int, got {rng!r}")
+        return np.random.default_rng(rng)
+    raise ValueError(f"rng must be a numpy Generator, an int seed or None, got {rng!r}")
+
+
+def minimize(fun: Callable[..., Any], bounds: Any, method: str | Identifier = "rcqga", *,
+             budget: int | None = None, rng: Any = None,
+             callback: Callable[[OptimizeResult], Any] | None = None,
+             residuals: Callable[[np.ndarray], np.ndarray] | None = None,
+             x0: Any = None, vectorized: bool = True,
+             workers: Callable[..., Iterable[Any]] | None = None,
+             **options: Any) -> OptimizeResult:
+    """Minimise ``fun`` over a box with a registered identifier.
+
+    Parameters
+    ----------
+    fun : callable
+        ``fun(X) -> (P,)`` for a population X (P, D) if ``vectorized`` (default), else
+        ``fun(x) -> float``.
+    bounds : array_like, shape (D, 2)
+        (low, high) per dimension.
+    method : str or Identifier
+        A name in :data:`IDENTIFIERS` (``"rcqga"``, ``"qga"``, ``"ga"``, ``"cmaes"``, ``"de"``,
+        ``"lsq"``, ``"random"``) or an instance.
+    budget : int, optional
+        Maximum number of evaluations (default: the method's, e.g. 45,090 for RCQGA).
+    rng : Generator, int or None
+        Source of every random draw; the same seed gives the same result.
+    callback : callable, optional
+        ``callback(intermediate_result)`` after every batch; return True to stop.
+    residuals : callable, optional
+        Residual vectors (for ``"lsq"`` and polishing).
+    x0 : array_like, optional
+        A starting point (methods that use one).
+    **options
+        The method's options (its ``Options`` dataclass).
+
+    Returns
+    -------
+    OptimizeResult
+        ``x, fun, nfev, nit, success, message, method, wall_time, history`` (best cost after
+        every evaluation and every generation), ``initial_best`` (best of the first batch).
+    """
+    ident = get_identifier(method, **options)
+    b = np.asarray(bounds, dtype=float)
+    if b.ndim != 2 or b.shape[1] != 2 or not np.all(np.isfinite(b)) or np.any(b[:, 0] >= b[:, 1]):
+        raise ValueError(f"bounds must be a (D, 2) array of finite (low, high) with low < high, "
+                         f"got {b.tolist()}")
+    budget = ident.default_budget() if budget is None else budget
+    counter = EvaluationCounter(fun, budget, residuals=residuals, vectorized=vectorized,
+                                workers=workers, callback=callback)
+    x0a = None if x0 is None else np.clip(np.asarray(x0, dtype=float).reshape(-1), b[:, 0],
+                                          b[:, 1])
+    problem = Problem(counter, b, as_rng(rng), x0a)
+    t0 = time.perf_counter()
+    status = "completed"
+    try:
+        ident.run(problem)
+    except BudgetExhausted:
+        status = "budget exhausted"
+    except StopIdentification:
+        status = "stopped by callback"
+    wall = time.perf_counter() - t0
+    if counter.stopped_by_callback:
+        status = "stopped by callback"
+    if counter.best_x is None:
+        raise ValueError(f"method {ident.name!r} made no evaluation within the budget "
+                         f"({budget})")
+    message = problem.message or status
+    return OptimizeResult(
+        x=counter.best_x.copy(), fun=counter.best_f, nfev=counter.n_evals,
+        nit=problem.nit or counter.n_batches, success=bool(np.isfinite(counter.best_f)),
+        status=status, message=message, method=ident.name, options=ident.options,
+        budget=budget, wall_time=wall, history=counter.history(),
+        initial_best=counter.first_batch_best, extra=problem.extra)
+
+
+__all__ = ["IDENTIFIERS", "BudgetExhausted", "EvaluationCounter", "Identifier", "Problem",
+           "StopIdentification", "as_rng", "get_identifier", "minimize", "register_identifier"]

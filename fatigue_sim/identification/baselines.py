@@ -1,0 +1,387 @@
+"""Baseline identifiers: GA (pymoo), CMA-ES (pycma), DE and least squares (scipy), random search.
+
+Each wraps a well-kept library; the evaluation counter of :mod:`.base` sees every call, including
+the finite-difference Jacobians of least squares (evaluated as one vectorised batch). "Tight"
+settings for precise work are the ``tight=True`` option of :class:`CMAES`, :class:`DE` and
+:class:`LSQ`; the values are listed in each Options class.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.optimize
+from scipy.stats import qmc
+
+from .._validate import check_choice, check_int, check_scalar
+from .base import BudgetExhausted, Identifier, Problem, register_identifier
+
+
+@contextlib.contextmanager
+def _global_numpy_seed(rng: np.random.Generator) -> Iterator[None]:
+    """Seed numpy's legacy global state from ``rng`` for a library that uses it; restore after."""
+    state = np.random.get_state()  # noqa: NPY002 (pycma may draw from it)
+    np.random.seed(int(rng.integers(0, 2**32 - 1)))  # noqa: NPY002
+    try:
+        yield
+    finally:
+        np.random.set_state(state)  # noqa: NPY002
+
+
+# --------------------------------------------------------------------------------------------
+# random search
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RandomOptions:
+    """Uniform random search: ``batch`` points per evaluation call (default 90)."""
+
+    batch: int = 90
+
+    def __post_init__(self) -> None:
+        check_int("batch", self.batch, 1, 10_000_000)
+
+
+@register_identifier
+class RandomSearch(Identifier):
+    """Uniform random sampling of the box until the budget is spent (a yardstick)."""
+
+    name = "random"
+    Options = RandomOptions
+
+    def run(self, problem: Problem) -> None:
+        while problem.remaining > 0:
+            m = min(self.options.batch, problem.remaining)
+            problem.evaluate(problem.from_unit(problem.rng.random((m, problem.dim))))
+            problem.nit += 1
+        problem.message = "budget spent"
+
+
+# --------------------------------------------------------------------------------------------
+# GA (pymoo)
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class GAOptions:
+    """Real-coded GA (pymoo's ``GA``: tournament selection, SBX crossover, polynomial mutation).
+
+    Parameters
+    ----------
+    pop_size : int
+        Population (default 90, RCQGA's generation size at the paper's defaults).
+    sbx_prob, sbx_eta : float
+        SBX crossover probability and distribution index (pymoo defaults 0.9 and 15).
+    pm_eta : float
+        Polynomial-mutation distribution index (pymoo default 20; probability 1/D).
+    eliminate_duplicates : bool
+        pymoo's duplicate elimination (default True).
+    """
+
+    pop_size: int = 90
+    sbx_prob: float = 0.9
+    sbx_eta: float = 15.0
+    pm_eta: float = 20.0
+    eliminate_duplicates: bool = True
+
+    def __post_init__(self) -> None:
+        check_int("pop_size", self.pop_size, 2, 1_000_000)
+        check_scalar("sbx_prob", self.sbx_prob, 0.0, 1.0)
+        check_scalar("sbx_eta", self.sbx_eta, 0.0, 1000.0, lo_open=True)
+        check_scalar("pm_eta", self.pm_eta, 0.0, 1000.0, lo_open=True)
+
+
+@register_identifier
+class GA(Identifier):
+    """Real-coded genetic algorithm through pymoo's ask/tell interface."""
+
+    name = "ga"
+    Options = GAOptions
+
+    def run(self, problem: Problem) -> None:
+        from pymoo.algorithms.soo.nonconvex.ga import GA as PymooGA
+        from pymoo.core.evaluator import Evaluator
+        from pymoo.core.problem import Problem as PymooProblem
+        from pymoo.operators.crossover.sbx import SBX
+        from pymoo.operators.mutation.pm import PM
+        from pymoo.problems.static import StaticProblem
+
+        o = self.options
+        pp = PymooProblem(n_var=problem.dim, n_obj=1, xl=problem.lower, xu=problem.upper)
+        alg = PymooGA(pop_size=o.pop_size, crossover=SBX(prob=o.sbx_prob, eta=o.sbx_eta),
+                      mutation=PM(eta=o.pm_eta), eliminate_duplicates=o.eliminate_duplicates)
+        alg.setup(pp, termination=("n_eval", problem.remaining), seed=problem.seed_int(),
+                  verbose=False)
+        while alg.has_next():
+            pop = alg.ask()
+            X = pop.get("X")
+            if len(X) > problem.remaining:
+                problem.message = "budget: generation not started"
+                return
+            F = problem.evaluate(X)
+            Evaluator().eval(StaticProblem(pp, F=F[:, None]), pop)
+            alg.tell(infills=pop)
+            problem.nit += 1
+        problem.message = "pymoo termination"
+
+
+# --------------------------------------------------------------------------------------------
+# CMA-ES (pycma)
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CMAESOptions:
+    """CMA-ES (pycma) on the box scaled to [0, 1]^D, with IPOP restarts.
+
+    Parameters
+    ----------
+    sigma0 : float
+        Initial step in the unit box (default 0.25).
+    popsize : int or None
+        λ (default pycma's 4 + 3 ln D).
+    restarts : int
+        IPOP restarts with a doubled population after a run stops (default 2).
+    tolx, tolfun : float
+        pycma stopping tolerances (defaults 1e-9 in the unit box and 1e-14).
+    tight : bool
+        Precise-work preset: tolx = 1e-13, tolfun = 0, tolfunhist = 0, tolstagnation off
+        (runs until the step is below 1e-13 of the box, or the budget).
+    """
+
+    sigma0: float = 0.25
+    popsize: int | None = None
+    restarts: int = 2
+    tolx: float = 1e-9
+    tolfun: float = 1e-14
+    tight: bool = False
+
+    def __post_init__(self) -> None:
+        check_scalar("sigma0", self.sigma0, 0.0, 1.0, lo_open=True)
+        if self.popsize is not None:
+            check_int("popsize", self.popsize, 2, 1_000_000)
+        check_int("restarts", self.restarts, 0, 1000)
+        check_scalar("tolx", self.tolx, 0.0, 1.0)
+        check_scalar("tolfun", self.tolfun, 0.0, 1.0)
+
+
+@register_identifier
+class CMAES(Identifier):
+    """CMA-ES through pycma's ask/tell; every draw from the problem's rng."""
+
+    name = "cmaes"
+    Options = CMAESOptions
+
+    def run(self, problem: Problem) -> None:
+        import cma
+
+        o = self.options
+        D = problem.dim
+        rng = problem.rng
+        lam = o.popsize or int(4 + math.floor(3 * math.log(D)))
+        x0u = None if problem.x0 is None else problem.to_unit(problem.x0)
+        stops = []
+        with _global_numpy_seed(rng):
+            for run in range(o.restarts + 1):
+                start = x0u if (run == 0 and x0u is not None) else rng.random(D)
+                opts = {"bounds": [0.0, 1.0], "popsize": lam, "verbose": -9,
+                        "randn": lambda *s: rng.standard_normal(s), "seed": np.nan,
+                        "maxfevals": problem.remaining, "tolx": o.tolx, "tolfun": o.tolfun}
+                if o.tight:
+                    opts.update({"tolx": 1e-13, "tolfun": 0.0, "tolfunhist": 0.0,
+                                 "tolstagnation": 10**9, "tolflatfitness": 10**9})
+                es = cma.CMAEvolutionStrategy(np.clip(start, 0.0, 1.0), o.sigma0, opts)
+                while not es.stop():
+                    Z = es.ask()
+                    if len(Z) > problem.remaining:
+                        problem.message = "budget"
+                        return
+                    f = problem.evaluate(problem.from_unit(np.asarray(Z)))
+                    es.tell(Z, f.tolist())
+                    problem.nit += 1
+                stops.append(dict(es.stop()))
+                if problem.remaining < 2 * lam:
+                    break
+                lam *= 2
+        problem.extra["cma_stops"] = stops
+        problem.message = f"{len(stops)} run(s), last stop {stops[-1] if stops else {}}"
+
+
+# --------------------------------------------------------------------------------------------
+# differential evolution (scipy)
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class DEOptions:
+    """scipy.optimize.differential_evolution, vectorised, deferred updating.
+
+    Parameters
+    ----------
+    strategy : str
+        scipy's strategy (default "best1bin").
+    popsize : int
+        Population multiplier: popsize · D members (default 15).
+    mutation, recombination : float or tuple
+        scipy defaults (0.5, 1) with dithering, and 0.7.
+    tol, atol : float
+        scipy's convergence tolerances (defaults 0.01, 0).
+    init : str
+        scipy's initialisation (default "latinhypercube").
+    tight : bool
+        Precise-work preset: tol = 0, atol = 1e-15 (runs to the budget unless the population's
+        costs agree to 1e-15).
+    """
+
+    strategy: str = "best1bin"
+    popsize: int = 15
+    mutation: float | tuple[float, float] = (0.5, 1.0)
+    recombination: float = 0.7
+    tol: float = 0.01
+    atol: float = 0.0
+    init: str = "latinhypercube"
+    tight: bool = False
+
+    def __post_init__(self) -> None:
+        check_int("popsize", self.popsize, 1, 100_000)
+        check_scalar("recombination", self.recombination, 0.0, 1.0)
+        check_scalar("tol", self.tol, 0.0, 1e6)
+        check_scalar("atol", self.atol, 0.0, 1e6)
+        check_choice("init", self.init, ("latinhypercube", "sobol", "halton", "random"))
+
+
+@register_identifier
+class DE(Identifier):
+    """Differential evolution (scipy), the whole population per call."""
+
+    name = "de"
+    Options = DEOptions
+
+    def run(self, problem: Problem) -> None:
+        o = self.options
+        S = o.popsize * problem.dim
+        maxiter = max(0, problem.remaining // S - 1)
+        if maxiter == 0 and problem.remaining < S:
+            problem.message = f"budget {problem.remaining} below one population ({S})"
+            raise BudgetExhausted(problem.message)
+        tol, atol = (0.0, 1e-15) if o.tight else (o.tol, o.atol)
+        res = scipy.optimize.differential_evolution(
+            lambda x: problem.evaluate(np.asarray(x).T), problem.bounds, strategy=o.strategy,
+            maxiter=maxiter, popsize=o.popsize, tol=tol, atol=atol, mutation=o.mutation,
+            recombination=o.recombination, rng=problem.rng, polish=False, init=o.init,
+            updating="deferred", vectorized=True, x0=problem.x0)
+        problem.nit = int(res.nit)
+        problem.message = str(res.message)
+
+
+# --------------------------------------------------------------------------------------------
+# least squares (scipy), multistart
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class LSQOptions:
+    """scipy.optimize.least_squares (trust-region reflective, bounded) from several starts.
+
+    Parameters
+    ----------
+    n_starts : int
+        Starts from a scrambled Sobol' sequence over the box (default 8; ``x0``, when given, is
+        the first).
+    ftol, xtol, gtol : float
+        scipy's tolerances (defaults 1e-10).
+    diff_step : float
+        Central-difference step relative to the box width (default 1e-6); the 2·D perturbed
+        points are evaluated in one vectorised call (counted: 2·D evaluations per Jacobian).
+    max_nfev_per_start : int or None
+        Cap on residual evaluations of one start (default: the remaining budget).
+    tight : bool
+        Precise-work preset: ftol = xtol = gtol = 1e-15.
+    """
+
+    n_starts: int = 8
+    ftol: float = 1e-10
+    xtol: float = 1e-10
+    gtol: float = 1e-10
+    diff_step: float = 1e-6
+    max_nfev_per_start: int | None = None
+    tight: bool = False
+
+    def __post_init__(self) -> None:
+        check_int("n_starts", self.n_starts, 1, 100_000)
+        for name in ("ftol", "xtol", "gtol"):
+            check_scalar(name, getattr(self, name), 1e-16, 1.0)
+        check_scalar("diff_step", self.diff_step, 1e-12, 0.1)
+        if self.max_nfev_per_start is not None:
+            check_int("max_nfev_per_start", self.max_nfev_per_start, 1, 10**9)
+
+
+def least_squares_from(problem: Problem, x0: np.ndarray, *, ftol: float, xtol: float,
+                       gtol: float, diff_step: float, max_nfev: int | None = None
+                       ) -> scipy.optimize.OptimizeResult:
+    """One bounded least-squares run from x0 on the problem's counted residuals."""
+    lo, hi = problem.lower, problem.upper
+    h = diff_step * (hi - lo)
+    D = problem.dim
+
+    def fun(x: np.ndarray) -> np.ndarray:
+        return problem.residuals(x[None, :])[0]
+
+    def jac(x: np.ndarray, *_: object) -> np.ndarray:
+        # central differences inside the box, one batch of 2D points
+        hp = np.minimum(h, hi - x)
+        hm = np.minimum(h, x - lo)
+        pts = np.repeat(x[None, :], 2 * D, axis=0)
+        for j in range(D):
+            pts[2 * j, j] += hp[j]
+            pts[2 * j + 1, j] -= hm[j]
+        R = problem.residuals(pts)
+        J = np.empty((R.shape[1], D))
+        for j in range(D):
+            J[:, j] = (R[2 * j] - R[2 * j + 1]) / (hp[j] + hm[j])
+        return J
+
+    x0 = np.clip(np.asarray(x0, dtype=float), lo, hi)
+    # least_squares needs a strictly feasible start
+    x0 = np.clip(x0, lo + 1e-10 * (hi - lo), hi - 1e-10 * (hi - lo))
+    return scipy.optimize.least_squares(fun, x0, jac=jac, bounds=(lo, hi), method="trf",
+                                        x_scale=hi - lo, ftol=ftol, xtol=xtol, gtol=gtol,
+                                        max_nfev=max_nfev)
+
+
+@register_identifier
+class LSQ(Identifier):
+    """Multistart bounded least squares on the residual vector (needs ``residuals``)."""
+
+    name = "lsq"
+    Options = LSQOptions
+    population_based = False
+
+    def default_budget(self) -> int:
+        return 4000
+
+    def run(self, problem: Problem) -> None:
+        if not problem.has_residuals:
+            raise ValueError("method 'lsq' needs a residual function (minimize(residuals=...))")
+        o = self.options
+        tol = (1e-15, 1e-15, 1e-15) if o.tight else (o.ftol, o.xtol, o.gtol)
+        sob = qmc.Sobol(problem.dim, scramble=True, rng=problem.rng)
+        m = max(0, math.ceil(math.log2(o.n_starts)))
+        starts = problem.from_unit(sob.random_base2(m)[: o.n_starts])
+        if problem.x0 is not None:
+            starts = np.vstack([problem.x0[None, :], starts[:-1]])
+        runs = []
+        for x0 in starts:
+            if problem.remaining < 2 * problem.dim + 1:
+                break
+            try:
+                res = least_squares_from(problem, x0, ftol=tol[0], xtol=tol[1], gtol=tol[2],
+                                         diff_step=o.diff_step,
+                                         max_nfev=o.max_nfev_per_start)
+            except BudgetExhausted:
+                problem.message = f"budget exhausted in start {len(runs) + 1}"
+                break
+            runs.append({"x": res.x.tolist(), "cost": float(2 * res.cost),
+                         "status": int(res.status), "nfev": int(res.nfev)})
+            problem.nit += 1
+        problem.extra["starts"] = runs
+        if not problem.message:
+            problem.message = f"{len(runs)} start(s) converged"
+
+
+__all__ = ["CMAES", "DE", "GA", "LSQ", "RandomSearch", "least_squares_from"]

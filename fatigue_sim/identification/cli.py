@@ -1,0 +1,116 @@
+"""``fatigue-sim identify RECORD --road ROAD --method rcqga ...``: print a table, write JSON.
+
+RECORD is a ``.parquet`` or ``.csv`` file (see :func:`fatigue_sim.io.read_record` for the
+columns); files written by ``fatigue-sim simulate`` carry their road, so ``--road`` is optional
+for them. Bad input prints one line and exits with status 2 (via :func:`fatigue_sim.cli.main`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+
+def _road(spec: str | None, seed: int) -> Any:
+    if spec is None:
+        return None
+    from ..road import PRESET_NAMES, Road
+
+    if spec in PRESET_NAMES:
+        return Road.preset(spec, seed=seed)
+    if spec.endswith(".json") or Path(spec).exists():
+        return Road.from_json(Path(spec))
+    raise ValueError(f"--road must be one of {', '.join(PRESET_NAMES)} or a road JSON file, "
+                     f"got {spec!r}")
+
+
+def _options(pairs: list[str] | None) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in pairs or []:
+        if "=" not in item:
+            raise ValueError(f"--option must be KEY=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out
+
+
+def _units(pairs: list[str] | None) -> dict[str, str]:
+    out = {}
+    for item in pairs or []:
+        if "=" not in item:
+            raise ValueError(f"--units must be COLUMN=UNIT, got {item!r}")
+        k, v = item.split("=", 1)
+        out[k] = v
+    return out
+
+
+def _cmd_identify(args: argparse.Namespace) -> int:
+    from ..io import read_record
+    from ..vehicle import vehicle_variant
+    from .identify import identify
+
+    road = _road(args.road, args.road_seed)
+    veh = vehicle_variant(int(args.vehicle) if args.vehicle.isdigit() else args.vehicle)
+    rec = read_record(args.record, road, episode=args.episode, vehicle=veh,
+                      units=_units(args.units))
+    if rec.road is None:
+        raise ValueError(f"{args.record} has no road in its metadata: pass --road")
+    res = identify(rec, None, veh, method=args.method, objective=args.objective,
+                   budget=args.budget, seed=args.seed, sections=args.sections,
+                   polish=args.polish, intervals=args.intervals, holdout=args.holdout,
+                   n_boot=args.n_boot, options=_options(args.option))
+    print(f"record {args.record}: {rec.n_steps} samples of {rec.dt:g} s on {rec.road.name}"
+          + (f" (derived: {', '.join(rec.derived)})" if rec.derived else ""))
+    print(res.summary())
+    truth = rec.metadata.get("driver") if isinstance(rec.metadata, dict) else None
+    if isinstance(truth, dict) and all(k in truth for k in ("Tp", "Th", "td")):
+        err = res.errors(truth)
+        print("error vs the file's true driver: " + ", ".join(
+            f"{k} {100 * v:+.2f} %" for k, v in err.items())
+            + f" (true noise {math.degrees(float(truth.get('noise_std', 0.0))):.2f} deg)")
+    out = Path(args.out) if args.out else Path(args.record).with_suffix(".identify.json")
+    if not out.parent.exists():
+        raise ValueError(f"output directory does not exist: {out.parent}")
+    res.to_json(out)
+    print(f"wrote {out}")
+    return 0
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``identify`` subcommand."""
+    from .base import IDENTIFIERS
+
+    p = subparsers.add_parser("identify", help="identify driver parameters (Tp, Th, td) from a "
+                                               "record (CSV/Parquet)")
+    p.add_argument("record", help="record file (.parquet or .csv)")
+    p.add_argument("--road", help="preset (gentle, large_curvature, paper) or road JSON "
+                                  "(default: the file's)")
+    p.add_argument("--road-seed", type=int, default=0, help="seed of a preset road")
+    p.add_argument("--vehicle", default="default", help="vehicle variant name or row number")
+    p.add_argument("--episode", type=int, help="episode of a multi-episode file")
+    p.add_argument("--method", default="rcqga", choices=sorted(IDENTIFIERS))
+    p.add_argument("--objective", default="ml", choices=("ml", "paper"))
+    p.add_argument("--budget", type=int, help="maximum objective evaluations")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--sections", choices=("gentle", "large_curvature"),
+                   help="restrict the cost to one section kind")
+    p.add_argument("--polish", action="store_true", help="local least-squares polish")
+    p.add_argument("--intervals", default="auto",
+                   choices=("auto", "profile", "bootstrap", "wald", "none"))
+    p.add_argument("--n-boot", type=int, default=200, help="bootstrap replicates")
+    p.add_argument("--holdout", type=float, help="fraction held out for validation")
+    p.add_argument("--option", action="append", metavar="KEY=VALUE",
+                   help="method option (JSON value), repeatable, e.g. --option tight=true")
+    p.add_argument("--units", action="append", metavar="COLUMN=UNIT",
+                   help="unit of a non-SI column, e.g. --units delta_sw=deg")
+    p.add_argument("--out", help="output JSON (default: RECORD.identify.json)")
+    p.set_defaults(func=_cmd_identify)
+
+
+__all__ = ["register"]

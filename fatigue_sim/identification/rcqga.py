@@ -1,0 +1,304 @@
+"""RCQGA: the paper's real-coded chaotic quantum-inspired genetic algorithm (Zhao 2015 §4).
+
+Gene j of individual i carries a real value x_ij ∈ [a_j, b_j] and a phase θ_ij ∈ [0, π/2]:
+x = a + (b − a) sin²θ, θ = arcsin(sqrt((x − a)/(b − a))) (**choice**, DESIGN.md §4: the squared
+amplitude is the probability, as for a qubit; the paper's literal eq. 8, x = a + (b − a) sin θ, is
+``encoding="paper"``). The population is split into ``niches`` sub-populations of ``n``; niche k
+starts uniformly in the probability slice [k/N_iche + δ, (k+1)/N_iche + δ] ∩ [0, 1] of every gene
+(eq. 9). Each generation, in each niche with best individual B (phase θ_B, fitness F_B):
+
+1. crossover towards B (eq. 10–11): x ← B cos²Δθ + x sin²Δθ with Δθ = θ − θ_B, per gene; the
+   phase follows from the new x;
+2. chaotic rotation of the weaker individuals (eq. 12): Δθ = step·exp((F_B − F_i)/F_B)·(2C − 1),
+   C from the logistic map z ← 4z(1 − z) (one chaotic state per individual and gene); phases
+   clipped to [0, π/2];
+3. every ``migration_period`` generations the global best migrates into every niche, replacing
+   its worst individual.
+
+Fitness F = 1/(J + ε). Budget accounting (DESIGN.md §4): every evaluation counts, the initial
+population included; a generation that would exceed the budget is not started; at the defaults
+n_evals = 6·15·(500 + 1) = 45,090. B itself is unchanged by (1) and never "weaker", so each
+niche is elitist; it is re-evaluated each generation like every member (that is the paper's
+accounting).
+
+Details the paper leaves open are options with documented defaults (:class:`RCQGAOptions`): the
+base step and its schedule, what counts as "weaker", whether weaker individuals are rotated after
+or instead of the crossover, the migration period, the guide (niche or global best), the
+initialisation of the genes of one individual (the paper's diagonal slices or independently
+shuffled slices) and ε.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._validate import check_choice, check_int, check_scalar
+from .base import Identifier, Problem, register_identifier
+
+ENCODINGS = ("sin2", "paper")
+SCHEDULES = ("geometric", "linear", "constant")
+WEAKER = ("all_but_best", "bottom_half", "below_mean")
+MUTATE = ("after_crossover", "instead")
+GUIDES = ("niche", "global")
+INITS = ("diagonal", "shuffled")
+
+
+@dataclass(frozen=True)
+class RCQGAOptions:
+    """Settings of :class:`RCQGA` (paper values where the paper gives them).
+
+    Parameters
+    ----------
+    n : int
+        Individuals per niche (paper: 6).
+    niches : int
+        Number of niches N_iche (paper: 15).
+    gen_max : int
+        Generations after the initial one (paper: 500).
+    delta : float
+        The limit probability δ of eq. 9 (paper: 0.017).
+    encoding : {"sin2", "paper"}
+        x = a + (b − a) sin²θ (default) or the paper's literal x = a + (b − a) sin θ.
+    step, step_final : float
+        Base rotation step of eq. 12 [rad] at the first and the last generation (defaults 0.05π
+        and 0.0005π: from 5 % of the phase range to the ~0.1 % resolution wanted of the estimate).
+    schedule : {"geometric", "linear", "constant"}
+        How the step goes from ``step`` to ``step_final`` over ``gen_max`` generations.
+    weaker : {"all_but_best", "bottom_half", "below_mean"}
+        Which individuals of a niche get the chaotic rotation: every one weaker than the niche
+        best (default), the worse half by rank, or those with fitness below the niche mean.
+        With "bottom_half" the other non-best members are pulled almost onto B by the crossover
+        and re-evaluated as near-copies; measured on roads other than the tests' (docs/
+        design-notes.md), "all_but_best" reached the 10³ cost reduction in 32/32 runs against
+        30/32, with a median reduction of 10^5.1 against 10^4.6.
+    mutate : {"after_crossover", "instead"}
+        Rotate the weaker individuals after their crossover (default) or instead of it.
+    migration_period : int
+        Generations between migrations of the global best (default 10; 0 = never).
+    guide : {"niche", "global"}
+        Crossover towards the niche best (default) or the global best.
+    init : {"diagonal", "shuffled"}
+        Every gene of niche k in slice k (the paper's eq. 9, default), or each gene's slice
+        index permuted independently across niches.
+    eps : float
+        ε in the fitness 1/(J + ε) (default 1e-15).
+    """
+
+    n: int = 6
+    niches: int = 15
+    gen_max: int = 500
+    delta: float = 0.017
+    encoding: str = "sin2"
+    step: float = 0.05 * math.pi
+    step_final: float = 0.0005 * math.pi
+    schedule: str = "geometric"
+    weaker: str = "all_but_best"
+    mutate: str = "after_crossover"
+    migration_period: int = 10
+    guide: str = "niche"
+    init: str = "diagonal"
+    eps: float = 1e-15
+
+    def __post_init__(self) -> None:
+        check_int("n", self.n, 2, 10_000)
+        check_int("niches", self.niches, 1, 10_000)
+        check_int("gen_max", self.gen_max, 0, 10_000_000)
+        check_scalar("delta", self.delta, 0.0, 1.0, hi_open=True)
+        check_choice("encoding", self.encoding, ENCODINGS)
+        check_scalar("step", self.step, 0.0, math.pi / 2)
+        check_scalar("step_final", self.step_final, 0.0, math.pi / 2)
+        if self.schedule == "geometric" and (self.step <= 0 or self.step_final <= 0):
+            raise ValueError("step and step_final must be > 0 for schedule='geometric'")
+        check_choice("schedule", self.schedule, SCHEDULES)
+        check_choice("weaker", self.weaker, WEAKER)
+        check_choice("mutate", self.mutate, MUTATE)
+        check_int("migration_period", self.migration_period, 0, 10_000_000)
+        check_choice("guide", self.guide, GUIDES)
+        check_choice("init", self.init, INITS)
+        check_scalar("eps", self.eps, 0.0, 1.0, lo_open=True)
+
+
+class RCQGAState:
+    """Ask/tell state of one RCQGA run (like pycma's ``CMAEvolutionStrategy``).
+
+    ``ask()`` returns the current population (niches·n, D); ``tell(costs)`` takes its costs and
+    breeds the next generation. ``done`` is True after the last generation's ``tell``.
+    """
+
+    def __init__(self, opts: RCQGAOptions, bounds: np.ndarray, rng: np.random.Generator) -> None:
+        self.opts = opts
+        self.lower = bounds[:, 0].astype(float)
+        self.width = (bounds[:, 1] - bounds[:, 0]).astype(float)
+        self.rng = rng
+        N, n, D = opts.niches, opts.n, bounds.shape[0]
+        self.shape = (N, n, D)
+        k = np.arange(N)
+        lo = np.minimum(k / N + opts.delta, 1.0)
+        hi = np.minimum((k + 1) / N + opts.delta, 1.0)
+        if opts.init == "diagonal":
+            slot = np.broadcast_to(k[:, None, None], self.shape)
+        else:
+            slot = np.stack([rng.permutation(N) for _ in range(D)], axis=-1)[:, None, :]
+            slot = np.broadcast_to(slot, self.shape)
+        p = lo[slot] + (hi[slot] - lo[slot]) * rng.random(self.shape)
+        self.theta = self._phase_from_prob(p)
+        self.x = self._decode(self.theta)
+        self.chaos = self._fresh_chaos(self.shape)
+        self.generation = 0
+        self.fitness: np.ndarray | None = None
+        self.cost: np.ndarray | None = None
+        self.best_x: np.ndarray | None = None
+        self.best_cost = math.inf
+        self.done = opts.gen_max < 0
+
+    # ---- encoding ---------------------------------------------------------------------------
+    def _phase_from_prob(self, p: np.ndarray) -> np.ndarray:
+        p = np.clip(p, 0.0, 1.0)
+        return np.arcsin(np.sqrt(p)) if self.opts.encoding == "sin2" else np.arcsin(p)
+
+    def _decode(self, theta: np.ndarray) -> np.ndarray:
+        s = np.sin(theta)
+        p = s * s if self.opts.encoding == "sin2" else s
+        return self.lower + self.width * np.clip(p, 0.0, 1.0)
+
+    def _encode(self, x: np.ndarray) -> np.ndarray:
+        return self._phase_from_prob((x - self.lower) / self.width)
+
+    def _fresh_chaos(self, shape: tuple[int, ...]) -> np.ndarray:
+        return self.rng.uniform(0.05, 0.95, shape)
+
+    def _logistic(self) -> np.ndarray:
+        """Advance every chaotic state one logistic step z ← 4z(1 − z); reseed degenerate ones.
+
+        In floating point the map can fall on its fixed points or on 0; such states (outside
+        (1e-9, 1 − 1e-9) or at 0.25, 0.5, 0.75) are redrawn from the rng.
+        """
+        z = 4.0 * self.chaos * (1.0 - self.chaos)
+        bad = (z <= 1e-9) | (z >= 1.0 - 1e-9) | (z == 0.25) | (z == 0.5) | (z == 0.75)
+        if bad.any():
+            z[bad] = self._fresh_chaos((int(bad.sum()),))
+        self.chaos = z
+        return z
+
+    def step_size(self, g: int) -> float:
+        """Base rotation step [rad] of generation g = 1..gen_max."""
+        o = self.opts
+        if o.schedule == "constant" or o.gen_max <= 1:
+            return o.step
+        f = (g - 1) / (o.gen_max - 1)
+        if o.schedule == "linear":
+            return o.step + (o.step_final - o.step) * f
+        return o.step * (o.step_final / o.step) ** f
+
+    # ---- ask / tell -------------------------------------------------------------------------
+    def ask(self) -> np.ndarray:
+        return self.x.reshape(-1, self.shape[2]).copy()
+
+    def tell(self, costs: np.ndarray) -> None:
+        o = self.opts
+        N, n, D = self.shape
+        J = np.asarray(costs, dtype=float).reshape(N, n)
+        J = np.where(np.isfinite(J), J, np.inf)
+        F = 1.0 / (J + o.eps)
+        self.cost, self.fitness = J, F
+        flat = int(np.argmin(J))
+        if J.flat[flat] < self.best_cost:
+            self.best_cost = float(J.flat[flat])
+            self.best_x = self.x.reshape(-1, D)[flat].copy()
+        if self.generation >= o.gen_max:
+            self.done = True
+            return
+        self.generation += 1
+        self._breed(J, F)
+
+    def _breed(self, J: np.ndarray, F: np.ndarray) -> None:
+        o = self.opts
+        N, n, D = self.shape
+        rows = np.arange(N)
+        ib = np.argmax(F, axis=1)  # niche best
+        if o.guide == "global":
+            g = np.unravel_index(int(np.argmax(F)), F.shape)
+            Bx = np.broadcast_to(self.x[g], (N, D))
+            Bt = np.broadcast_to(self.theta[g], (N, D))
+            FB = np.full(N, F[g])
+        else:
+            Bx = self.x[rows, ib]
+            Bt = self.theta[rows, ib]
+            FB = F[rows, ib]
+        # which individuals are weaker (the best never is)
+        order = np.argsort(-F, axis=1, kind="stable")
+        rank = np.empty_like(order)
+        np.put_along_axis(rank, order, np.arange(n)[None, :].repeat(N, 0), axis=1)
+        if o.weaker == "bottom_half":
+            weak = rank >= n - n // 2
+        elif o.weaker == "below_mean":
+            weak = F < F.mean(axis=1, keepdims=True)
+        else:
+            weak = rank > 0
+        is_best = np.zeros((N, n), dtype=bool)
+        is_best[rows, ib] = True
+        if o.guide == "global":
+            is_best = np.zeros((N, n), dtype=bool)
+            is_best[np.unravel_index(int(np.argmax(F)), F.shape)] = True
+        weak &= ~is_best
+        # 1. crossover towards the guide (eq. 10-11)
+        dth = self.theta - Bt[:, None, :]
+        c2 = np.cos(dth) ** 2
+        s2 = np.sin(dth) ** 2
+        x_new = Bx[:, None, :] * c2 + self.x * s2
+        cross = ~is_best if o.mutate == "after_crossover" else (~is_best & ~weak)
+        x = np.where(cross[..., None], x_new, self.x)
+        x = np.clip(x, self.lower, self.lower + self.width)
+        theta = np.where(cross[..., None], self._encode(x), self.theta)
+        # 2. chaotic rotation of the weaker ones (eq. 12)
+        C = self._logistic()
+        amp = self.step_size(self.generation) * np.exp((FB[:, None] - F) / FB[:, None])
+        rot = amp[..., None] * (2.0 * C - 1.0)
+        theta = np.where(weak[..., None], np.clip(theta + rot, 0.0, math.pi / 2), theta)
+        x = np.where(weak[..., None], self._decode(theta), x)
+        # 3. migration of the global best into every niche (replacing its worst)
+        if o.migration_period and self.generation % o.migration_period == 0:
+            g = np.unravel_index(int(np.argmax(F)), F.shape)
+            gx, gt = self.x[g].copy(), self.theta[g].copy()
+            iw = np.argmin(F, axis=1)
+            for k in range(N):
+                if k != g[0] or iw[k] != g[1]:
+                    x[k, iw[k]] = gx
+                    theta[k, iw[k]] = gt
+        self.x = x
+        self.theta = theta
+
+
+@register_identifier
+class RCQGA(Identifier):
+    """The paper's RCQGA (see the module docstring); options in :class:`RCQGAOptions`."""
+
+    name = "rcqga"
+    Options = RCQGAOptions
+
+    def default_budget(self) -> int:
+        o = self.options
+        return o.n * o.niches * (o.gen_max + 1)
+
+    def start(self, bounds: np.ndarray, rng: np.random.Generator) -> RCQGAState:
+        """A fresh ask/tell state."""
+        return RCQGAState(self.options, np.asarray(bounds, dtype=float), rng)
+
+    def run(self, problem: Problem) -> None:
+        st = self.start(problem.bounds, problem.rng)
+        while not st.done:
+            X = st.ask()
+            if X.shape[0] > problem.remaining:
+                problem.message = (f"budget: generation {st.generation} not started "
+                                   f"({problem.remaining} evaluations left)")
+                break
+            st.tell(problem.evaluate(X))
+            problem.nit = st.generation
+        else:
+            problem.message = f"completed {st.generation} generations"
+
+
+__all__ = ["RCQGA", "RCQGAOptions", "RCQGAState"]
