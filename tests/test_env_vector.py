@@ -25,7 +25,7 @@ PER_ENV = [
 ]
 
 
-@pytest.mark.parametrize("parallel", [True, False])
+@pytest.mark.parametrize("parallel", [3, False])
 def test_sub_env_equals_single_env_step_for_step(parallel):
     n = len(PER_ENV)
     venv = LaneFollowingVectorEnv(num_envs=n, per_env=PER_ENV, parallel=parallel, **SHARED)
@@ -112,20 +112,17 @@ def test_preview_kernel_is_bit_identical_to_preview_point():
     # stations everywhere, including before the start and beyond the end of the table
     s = np.concatenate((rng.uniform(-30.0, road.length + 30.0, 400), [0.0, road.length]))
     u = rng.uniform(1.0, 40.0, s.size)
-    RX, RY, RTX, RTY, RK, RSEC = road.table
-    RT = np.vstack((RX, RY, RTX, RTY, RK, RSEC.astype(float)))
-    lo = np.full(grid.M + 1, -np.inf)
-    hi = np.full(grid.M + 1, np.inf)
-    out = np.empty(grid.M + 1)
+    RX, RY, RTX, RTY, _, _ = road.table
+    out = np.empty((1, grid.M + 1))
     ref = preview_profile(road, s, u, grid)
     for k in range(s.size):
         cx, cy, tx, ty = K.road_frame(RX, RY, RTX, RTY, 0, road.n_knots, road.ds, s[k])
-        S.preview_row(RT, 0, road.n_knots, road.ds, s[k], u[k], grid.dtau, grid.M, cx, cy, tx,
-                      ty, out, 0, lo, hi)
-        assert out.tobytes() == ref[k].tobytes()
+        S.preview_row(RX, RY, RTX, RTY, 0, road.n_knots, road.ds, s[k], u[k], grid.dtau, grid.M,
+                      cx, cy, tx, ty, out, 0, 0)
+        assert out[0].tobytes() == ref[k].tobytes()
         p = K.preview_point(RX, RY, RTX, RTY, 0, road.n_knots, road.ds, s[k], u[k],
                             17 * grid.dtau, cx, cy, tx, ty)
-        assert p == out[17]
+        assert p == out[0, 17]
 
 
 def test_observation_preview_equals_preview_profile_of_the_state():

@@ -1,10 +1,15 @@
 """Numba step kernels of the lane-following environments.
 
 The physics is not reimplemented here: every kernel calls the functions of
-:mod:`fatigue_sim._kernels` (``road_frame``, ``project``, ``road_curvature``, ``preview_point``,
-``lateral_accel``, ``half_step_map``, ``vehicle_advance``) in exactly the order of
-``closed_loop_kernel`` (DESIGN.md §3.3), with the agent's action in place of the driver model.
-Roads are concatenated in one table ``RT[c, k]`` (rows x, y, tx, ty, κ, section over knots k).
+:mod:`fatigue_sim._kernels` (``road_frame``, ``project``, ``road_curvature``, ``lateral_accel``,
+``half_step_map``, ``vehicle_advance``; compiled inline, see :mod:`._inline`) in exactly the
+order of ``closed_loop_kernel`` (DESIGN.md §3.3), with the agent's action in place of the driver
+model. The one exception is :func:`preview_row`, the preview profile: the arithmetic of
+``_kernels.preview_point`` / ``road_eval`` written as one loop over the grid points, which runs
+≈ 3.5× faster and is tested bit for bit against ``preview_point``.
+Roads are concatenated into one set of knot arrays ``RX, RY, RTX, RTY, RK, RS`` (x, y, unit
+tangent, curvature, section code), passed as separate contiguous arrays: slicing rows of a 2-D
+table inside the loops costs reference counting on every call.
 One row of the state arrays is one environment; the single env is the one-row case of the same
 code, so a vector env's sub-env and a single env agree bit for bit.
 
@@ -16,11 +21,16 @@ from __future__ import annotations
 
 import math
 
-from numba import njit, prange
+from numba import njit
 
-from .. import _kernels as K
+from .. import _kernels
+from ._inline import drop_stale_cache, inlined
+
+drop_stale_cache(__file__, _kernels.__file__, __file__.replace("_step.py", "_inline.py"))
+K = inlined(_kernels)
 
 _JIT = {"cache": True, "nogil": True}
+_INLINE = {"nogil": True, "inline": "always"}
 
 # ST columns
 (S_X, S_Y, S_PSI, S_C, S_SN, S_V, S_R, S_S, S_LAT, S_TX, S_TY, S_CX, S_CY, S_DSW, S_UM,
@@ -39,32 +49,34 @@ INFO_KEYS: tuple[str, ...] = ("t", "s", "u", "y", "ydot", "yddot", "heading_erro
 N_INFO = len(INFO_KEYS)
 
 
-@njit(**_JIT)
-def _sense(b, RT, RI, RF, VP, U, ST, IST):
+@njit(**_INLINE)
+def _sense(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST):
     """Step 1 of §3.3 at t_k: project onto the road (guess ST[S]), lateral velocity, a_y."""
     off = RI[b, 0]
     n = RI[b, 1]
     ds = RF[b, 0]
-    st = ST[b]
-    s, lat, tx, ty, cx, cy = K.project(RT[0], RT[1], RT[2], RT[3], RT[4], off, n,
-                                       ds, st[S_X], st[S_Y], st[S_S])
+    s, lat, tx, ty, cx, cy = K.project(RX, RY, RTX, RTY, RK, off, n,
+                                       ds, ST[b, S_X], ST[b, S_Y], ST[b, S_S])
     u = U[b, IST[b, I_K]]
-    c = st[S_C]
-    sn = st[S_SN]
-    v = st[S_V]
-    st[S_S] = s
-    st[S_LAT] = lat
-    st[S_TX] = tx
-    st[S_TY] = ty
-    st[S_CX] = cx
-    st[S_CY] = cy
-    st[S_YD] = u * (sn * tx - c * ty) + v * (c * tx + sn * ty)
-    st[S_YDD] = K.lateral_accel(VP[b], v, st[S_R], st[S_DSW], u)
+    c = ST[b, S_C]
+    sn = ST[b, S_SN]
+    v = ST[b, S_V]
+    ST[b, S_S] = s
+    ST[b, S_LAT] = lat
+    ST[b, S_TX] = tx
+    ST[b, S_TY] = ty
+    ST[b, S_CX] = cx
+    ST[b, S_CY] = cy
+    ST[b, S_YD] = u * (sn * tx - c * ty) + v * (c * tx + sn * ty)
+    ST[b, S_YDD] = K.lateral_accel(VP[b], v, ST[b, S_R], ST[b, S_DSW], u)
 
 
-@njit(**_JIT)
-def preview_row(RT, off, n, ds, s, u, dtau, M, cx, cy, tx, ty, out, o0, LO, HI):
-    """out[o0 + j] = P(j·dtau), j = 0..M, clipped to [LO, HI][o0 + j].
+@njit(**_INLINE)
+def preview_row(RX, RY, RTX, RTY, off, n, ds, s, u, dtau, M, cx, cy, tx, ty, out, b, o0):
+    """out[b, o0 + j] = P(j·dtau), j = 0..M.
+
+    No clipping is needed: |P(τ)| is at most the arc length u·τ to the preview point (the
+    frame's origin is the centreline point at s), inside the observation bound u_max·τ + 1 m.
 
     Bit for bit ``_kernels.preview_point(..., s, u, j * dtau, cx, cy, tx, ty)`` (tested in
     ``tests/test_env_kernels.py``): the same arithmetic as ``road_eval`` (cubic Hermite on the
@@ -73,14 +85,14 @@ def preview_row(RT, off, n, ds, s, u, dtau, M, cx, cy, tx, ty, out, o0, LO, HI):
     which dominated the vector env's step).
     """
     last = off + n - 1
-    xe = RT[0, last]
-    ye = RT[1, last]
-    txe = RT[2, last]
-    tye = RT[3, last]
-    xb = RT[0, off]
-    yb = RT[1, off]
-    txb = RT[2, off]
-    tyb = RT[3, off]
+    xe = RX[last]
+    ye = RY[last]
+    txe = RTX[last]
+    tye = RTY[last]
+    xb = RX[off]
+    yb = RY[off]
+    txb = RTX[off]
+    tyb = RTY[off]
     send = (n - 1) * ds
     for jj in range(M + 1):
         sp = s + u * (jj * dtau)
@@ -99,8 +111,8 @@ def preview_row(RT, off, n, ds, s, u, dtau, M, cx, cy, tx, ty, out, o0, LO, HI):
         h01 = t2 * (3.0 - 2.0 * t)
         h11 = t2 * (t - 1.0)
         j = off + ic
-        x = h00 * RT[0, j] + h10 * ds * RT[2, j] + h01 * RT[0, j + 1] + h11 * ds * RT[2, j + 1]
-        y = h00 * RT[1, j] + h10 * ds * RT[3, j] + h01 * RT[1, j + 1] + h11 * ds * RT[3, j + 1]
+        x = h00 * RX[j] + h10 * ds * RTX[j] + h01 * RX[j + 1] + h11 * ds * RTX[j + 1]
+        y = h00 * RY[j] + h10 * ds * RTY[j] + h01 * RY[j + 1] + h11 * ds * RTY[j + 1]
         if i >= n - 1:
             e = sp - send
             x = xe + e * txe
@@ -108,18 +120,10 @@ def preview_row(RT, off, n, ds, s, u, dtau, M, cx, cy, tx, ty, out, o0, LO, HI):
         if sp <= 0.0:
             x = xb + sp * txb
             y = yb + sp * tyb
-        p = (y - cy) * tx - (x - cx) * ty
-        k = o0 + jj
-        lo = LO[k]
-        hi = HI[k]
-        if p < lo:
-            p = lo
-        elif p > hi:
-            p = hi
-        out[k] = p
+        out[b, o0 + jj] = (y - cy) * tx - (x - cx) * ty
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _clip(x, lo, hi):
     if x < lo:
         return lo
@@ -128,84 +132,83 @@ def _clip(x, lo, hi):
     return x
 
 
-@njit(**_JIT)
-def _observe(b, RT, RI, RF, U, ST, IST, CFG, LO, HI, OBS, INFO):
+@njit(**_INLINE)
+def _observe(b, RX, RY, RTX, RTY, RK, RS, RI, RF, U, ST, IST, CFG, LO, HI, OBS,
+             INFO):
     """Write the observation (clipped to its bounds) and the true state of row b."""
     off = RI[b, 0]
     n = RI[b, 1]
     ds = RF[b, 0]
-    st = ST[b]
     k = IST[b, I_K]
     u = U[b, k]
-    s = st[S_S]
-    tx = st[S_TX]
-    ty = st[S_TY]
-    cx = st[S_CX]
-    cy = st[S_CY]
-    c = st[S_C]
-    sn = st[S_SN]
+    s = ST[b, S_S]
+    tx = ST[b, S_TX]
+    ty = ST[b, S_TY]
+    cx = ST[b, S_CX]
+    cy = ST[b, S_CY]
+    c = ST[b, S_C]
+    sn = ST[b, S_SN]
     head = math.atan2(sn * tx - c * ty, c * tx + sn * ty)
-    o = OBS[b]
-    o[0] = _clip(st[S_LAT], LO[0], HI[0])
-    o[1] = _clip(st[S_YD], LO[1], HI[1])
-    o[2] = _clip(st[S_YDD], LO[2], HI[2])
-    o[3] = _clip(head, LO[3], HI[3])
-    o[4] = _clip(st[S_R], LO[4], HI[4])
-    o[5] = _clip(u, LO[5], HI[5])
-    o[6] = _clip(st[S_DSW], LO[6], HI[6])
-    preview_row(RT, off, n, ds, s, u, CFG[CFG_DTAU], int(CFG[CFG_M]), cx, cy, tx, ty, o, 7,
-                LO, HI)
-    inf = INFO[b]
-    inf[0] = k * CFG[CFG_DT]
-    inf[1] = s
-    inf[2] = u
-    inf[3] = st[S_LAT]
-    inf[4] = st[S_YD]
-    inf[5] = st[S_YDD]
-    inf[6] = head
-    inf[7] = st[S_X]
-    inf[8] = st[S_Y]
-    inf[9] = st[S_PSI]
-    inf[10] = st[S_V]
-    inf[11] = st[S_R]
+    OBS[b, 0] = _clip(ST[b, S_LAT], LO[0], HI[0])
+    OBS[b, 1] = _clip(ST[b, S_YD], LO[1], HI[1])
+    OBS[b, 2] = _clip(ST[b, S_YDD], LO[2], HI[2])
+    OBS[b, 3] = _clip(head, LO[3], HI[3])
+    OBS[b, 4] = _clip(ST[b, S_R], LO[4], HI[4])
+    OBS[b, 5] = _clip(u, LO[5], HI[5])
+    OBS[b, 6] = _clip(ST[b, S_DSW], LO[6], HI[6])
+    preview_row(RX, RY, RTX, RTY, off, n, ds, s, u, CFG[CFG_DTAU], int(CFG[CFG_M]), cx, cy, tx,
+                ty, OBS, b, 7)
+    INFO[b, 0] = k * CFG[CFG_DT]
+    INFO[b, 1] = s
+    INFO[b, 2] = u
+    INFO[b, 3] = ST[b, S_LAT]
+    INFO[b, 4] = ST[b, S_YD]
+    INFO[b, 5] = ST[b, S_YDD]
+    INFO[b, 6] = head
+    INFO[b, 7] = ST[b, S_X]
+    INFO[b, 8] = ST[b, S_Y]
+    INFO[b, 9] = ST[b, S_PSI]
+    INFO[b, 10] = ST[b, S_V]
+    INFO[b, 11] = ST[b, S_R]
     ki = int(s / ds)
     if ki < 0:
         ki = 0
     elif ki > n - 1:
         ki = n - 1
-    inf[12] = RT[5, off + ki]
+    INFO[b, 12] = RS[off + ki]
 
 
-@njit(**_JIT)
-def _reset_row(b, RT, RI, RF, VP, U, ST, IST, INIT, CFG, LO, HI, OBS, INFO):
+@njit(**_INLINE)
+def _reset_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST, INIT, CFG, LO, HI,
+               OBS, INFO):
     """Initial state as closed_loop_kernel: on the road at s0, offset y0, heading error h0."""
     off = RI[b, 0]
     n = RI[b, 1]
     ds = RF[b, 0]
     s0 = INIT[b, 0]
     y0 = INIT[b, 1]
-    cx, cy, tx, ty = K.road_frame(RT[0], RT[1], RT[2], RT[3], off, n, ds, s0)
-    st = ST[b]
-    st[S_X] = cx - y0 * ty
-    st[S_Y] = cy + y0 * tx
+    cx, cy, tx, ty = K.road_frame(RX, RY, RTX, RTY, off, n, ds, s0)
+    ST[b, S_X] = cx - y0 * ty
+    ST[b, S_Y] = cy + y0 * tx
     psi = math.atan2(ty, tx) + INIT[b, 2]
-    st[S_PSI] = psi
-    st[S_C] = math.cos(psi)
-    st[S_SN] = math.sin(psi)
-    st[S_V] = 0.0
-    st[S_R] = 0.0
-    st[S_S] = s0
-    st[S_DSW] = 0.0
-    st[S_UM] = -1.0
+    ST[b, S_PSI] = psi
+    ST[b, S_C] = math.cos(psi)
+    ST[b, S_SN] = math.sin(psi)
+    ST[b, S_V] = 0.0
+    ST[b, S_R] = 0.0
+    ST[b, S_S] = s0
+    ST[b, S_DSW] = 0.0
+    ST[b, S_UM] = -1.0
     IST[b, I_K] = 0
     IST[b, I_STEPS] = 0
     IST[b, I_DIV] = 0
-    _sense(b, RT, RI, RF, VP, U, ST, IST)
-    _observe(b, RT, RI, RF, U, ST, IST, CFG, LO, HI, OBS, INFO)
+    _sense(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST)
+    _observe(b, RX, RY, RTX, RTY, RK, RS, RI, RF, U, ST, IST, CFG, LO, HI, OBS, INFO)
 
 
-@njit(**_JIT)
-def _step_row(b, RT, RI, RF, VP, U, ST, IST, ACT, CFG, LO, HI, OBS, INFO, REW, TERM, TRUNC):
+@njit(**_INLINE)
+def _step_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST, ACT, CFG, LO, HI, OBS,
+              INFO, REW, TERM, TRUNC):
     """One environment step of row b: hold ACT[b] (steering-wheel angle, rad) for `repeat`
     physics steps (§3.3 steps 5-6 then 1), then observe; reward, termination, truncation."""
     off = RI[b, 0]
@@ -216,10 +219,9 @@ def _step_row(b, RT, RI, RF, VP, U, ST, IST, ACT, CFG, LO, HI, OBS, INFO, REW, T
     repeat = int(CFG[CFG_REPEAT])
     hw = CFG[CFG_HALF_WIDTH]
     horizon = CFG[CFG_HORIZON]
-    st = ST[b]
     vp = VP[b]
     dsw = ACT[b]
-    dsw_prev = st[S_DSW]
+    dsw_prev = ST[b, S_DSW]
     term = False
     trunc = False
     ysum = 0.0
@@ -229,44 +231,45 @@ def _step_row(b, RT, RI, RF, VP, U, ST, IST, ACT, CFG, LO, HI, OBS, INFO, REW, T
         u = U[b, k]
         u1 = U[b, k + 1]
         um = 0.5 * (u + u1)
-        if um != st[S_UM]:
+        if um != ST[b, S_UM]:
             e = K.half_step_map(vp, um, dt)
-            st[S_E0] = e[0]
-            st[S_E1] = e[1]
-            st[S_E2] = e[2]
-            st[S_E3] = e[3]
-            st[S_E4] = e[4]
-            st[S_E5] = e[5]
-            st[S_UM] = um
-        E = (st[S_E0], st[S_E1], st[S_E2], st[S_E3], st[S_E4], st[S_E5])
-        X = st[S_X]
-        Y = st[S_Y]
-        Xn, Yn, psin, cn, snn, vn, rn = K.vehicle_advance(E, X, Y, st[S_PSI], st[S_C], st[S_SN],
-                                                          st[S_V], st[S_R], dsw, u, u1, dt)
+            ST[b, S_E0] = e[0]
+            ST[b, S_E1] = e[1]
+            ST[b, S_E2] = e[2]
+            ST[b, S_E3] = e[3]
+            ST[b, S_E4] = e[4]
+            ST[b, S_E5] = e[5]
+            ST[b, S_UM] = um
+        E = (ST[b, S_E0], ST[b, S_E1], ST[b, S_E2], ST[b, S_E3], ST[b, S_E4], ST[b, S_E5])
+        X = ST[b, S_X]
+        Y = ST[b, S_Y]
+        Xn, Yn, psin, cn, snn, vn, rn = K.vehicle_advance(E, X, Y, ST[b, S_PSI], ST[b, S_C],
+                                                          ST[b, S_SN], ST[b, S_V], ST[b, S_R],
+                                                          dsw, u, u1, dt)
         if not (math.isfinite(Xn) and math.isfinite(Yn) and math.isfinite(psin)
                 and math.isfinite(vn) and math.isfinite(rn)):
             IST[b, I_DIV] = 1  # frozen at the last finite state
             term = True
             break
         # next projection guess: the along-track displacement (as closed_loop_kernel)
-        s = st[S_S]
-        den = 1.0 - K.road_curvature(RT[4], off, n, ds, s) * st[S_LAT]
+        s = ST[b, S_S]
+        den = 1.0 - K.road_curvature(RK, off, n, ds, s) * ST[b, S_LAT]
         if den < 0.2:
             den = 0.2
-        st[S_S] = s + ((Xn - X) * st[S_TX] + (Yn - Y) * st[S_TY]) / den
-        st[S_X] = Xn
-        st[S_Y] = Yn
-        st[S_PSI] = psin
-        st[S_C] = cn
-        st[S_SN] = snn
-        st[S_V] = vn
-        st[S_R] = rn
-        st[S_DSW] = dsw
+        ST[b, S_S] = s + ((Xn - X) * ST[b, S_TX] + (Yn - Y) * ST[b, S_TY]) / den
+        ST[b, S_X] = Xn
+        ST[b, S_Y] = Yn
+        ST[b, S_PSI] = psin
+        ST[b, S_C] = cn
+        ST[b, S_SN] = snn
+        ST[b, S_V] = vn
+        ST[b, S_R] = rn
+        ST[b, S_DSW] = dsw
         IST[b, I_K] = k + 1
-        _sense(b, RT, RI, RF, VP, U, ST, IST)
-        lat = st[S_LAT]
-        if not (math.isfinite(lat) and math.isfinite(st[S_S]) and math.isfinite(st[S_YD])
-                and math.isfinite(st[S_YDD])):
+        _sense(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST)
+        lat = ST[b, S_LAT]
+        if not (math.isfinite(lat) and math.isfinite(ST[b, S_S]) and math.isfinite(ST[b, S_YD])
+                and math.isfinite(ST[b, S_YDD])):
             IST[b, I_DIV] = 1
             term = True
             break
@@ -276,7 +279,7 @@ def _step_row(b, RT, RI, RF, VP, U, ST, IST, ACT, CFG, LO, HI, OBS, INFO, REW, T
         if abs(lat) > hw:
             term = True
             break
-        if st[S_S] + U[b, k + 1] * horizon >= length:
+        if ST[b, S_S] + U[b, k + 1] * horizon >= length:
             trunc = True
             break
     IST[b, I_STEPS] += 1
@@ -287,37 +290,24 @@ def _step_row(b, RT, RI, RF, VP, U, ST, IST, ACT, CFG, LO, HI, OBS, INFO, REW, T
     REW[b] = CFG[CFG_ALIVE] - CFG[CFG_W_OFFSET] * mean_y - CFG[CFG_W_RATE] * rate * rate
     TERM[b] = term
     TRUNC[b] = trunc
-    _observe(b, RT, RI, RF, U, ST, IST, CFG, LO, HI, OBS, INFO)
+    _observe(b, RX, RY, RTX, RTY, RK, RS, RI, RF, U, ST, IST, CFG, LO, HI, OBS, INFO)
 
 
 @njit(**_JIT)
-def reset_rows(rows, RT, RI, RF, VP, U, ST, IST, INIT, CFG, LO, HI, OBS, INFO):
+def reset_rows(rows, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST, INIT, CFG, LO, HI,
+               OBS, INFO):
     """Initialise the rows listed in ``rows``."""
     for i in range(rows.shape[0]):
-        _reset_row(rows[i], RT, RI, RF, VP, U, ST, IST, INIT, CFG, LO, HI, OBS, INFO)
+        _reset_row(rows[i], RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST, INIT, CFG, LO, HI,
+                   OBS, INFO)
 
 
 @njit(**_JIT)
-def step_one(RT, RI, RF, VP, U, ST, IST, ACT, CFG, LO, HI, OBS, INFO, REW, TERM, TRUNC):
-    """Step row 0 (the single environment)."""
-    _step_row(0, RT, RI, RF, VP, U, ST, IST, ACT, CFG, LO, HI, OBS, INFO, REW, TERM, TRUNC)
-
-
-@njit(**_JIT)
-def step_serial(active, RT, RI, RF, VP, U, ST, IST, ACT, CFG, LO, HI, OBS, INFO, REW, TERM,
-                TRUNC):
-    """Step every row with ``active[b]``, one after the other."""
-    for b in range(active.shape[0]):
+def step_range(lo, hi, active, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST, ACT, CFG, LO,
+               HI, OBS, INFO, REW, TERM, TRUNC):
+    """Step the rows lo..hi-1 with ``active[b]``: the single env (0, 1), a vector env's rows or
+    a chunk of them (the kernel releases the GIL, so chunks run in threads)."""
+    for b in range(lo, hi):
         if active[b]:
-            _step_row(b, RT, RI, RF, VP, U, ST, IST, ACT, CFG, LO, HI, OBS, INFO, REW, TERM,
-                      TRUNC)
-
-
-@njit(parallel=True, **_JIT)
-def step_parallel(active, RT, RI, RF, VP, U, ST, IST, ACT, CFG, LO, HI, OBS, INFO, REW, TERM,
-                  TRUNC):
-    """Step every row with ``active[b]``, rows in parallel (rows are independent)."""
-    for b in prange(active.shape[0]):
-        if active[b]:
-            _step_row(b, RT, RI, RF, VP, U, ST, IST, ACT, CFG, LO, HI, OBS, INFO, REW, TERM,
-                      TRUNC)
+            _step_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST, ACT, CFG, LO, HI, OBS,
+                      INFO, REW, TERM, TRUNC)

@@ -8,11 +8,13 @@ preview-follower rolled out in this env reproduces ``simulate`` (``tests/test_en
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
 from collections import OrderedDict
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -223,6 +225,16 @@ def resolve_road(spec: Any, road_seed: int | None, z_choice: float, z_seed: floa
                      f"got {type(spec).__name__}")
 
 
+_VARIANTS: tuple[VehicleParams, ...] = ()
+
+
+def _variants() -> tuple[VehicleParams, ...]:
+    global _VARIANTS
+    if not _VARIANTS:
+        _VARIANTS = vehicle_variants()
+    return _VARIANTS
+
+
 def resolve_vehicle(spec: Any, z: float) -> VehicleParams:
     """VehicleParams, a variant name or row number, ``"random"`` (uniform over the 14
     variants of DESIGN.md §3.2) or a list of those (uniform choice)."""
@@ -232,11 +244,15 @@ def resolve_vehicle(spec: Any, z: float) -> VehicleParams:
         spec = spec[min(int(z * len(spec)), len(spec) - 1)]
     if isinstance(spec, VehicleParams):
         return spec
+    variants = _variants()
     if spec == "random":
-        variants = vehicle_variants()
         return variants[min(int(z * len(variants)), len(variants) - 1)]
+    if isinstance(spec, str):
+        for v in variants:
+            if v.name == spec:
+                return v
     if isinstance(spec, str) or (isinstance(spec, int | np.integer) and not isinstance(spec, bool)):
-        return vehicle_variant(spec)
+        return vehicle_variant(spec)  # an index, or an error naming the valid variants
     raise ValueError(f"vehicle must be VehicleParams, a variant name or index, 'random' or a list "
                      f"of those; got {spec!r}")
 
@@ -296,7 +312,7 @@ class _RoadPool:
         self.offsets: list[int] = []
         self._index: dict[int, int] = {}
         self._size = 0
-        self._table = np.zeros((6, 0))
+        self._table: tuple[np.ndarray, ...] = tuple(np.zeros(0) for _ in range(6))
         self._dirty = False
 
     def add(self, road: Road) -> tuple[int, int, float, float]:
@@ -311,13 +327,15 @@ class _RoadPool:
         return self.offsets[idx], road.n_knots, road.ds, road.length
 
     @property
-    def table(self) -> np.ndarray:
+    def table(self) -> tuple[np.ndarray, ...]:
+        """(RX, RY, RTX, RTY, RK, RS): contiguous knot arrays of all roads."""
         if self._dirty:
             blocks = []
             for road in self.roads:
                 x, y, tx, ty, kap, sec = road.table
                 blocks.append(np.vstack((x, y, tx, ty, kap, sec.astype(np.float64))))
-            self._table = np.ascontiguousarray(np.hstack(blocks))
+            tab = np.ascontiguousarray(np.hstack(blocks))
+            self._table = tuple(tab[i] for i in range(6))
             self._dirty = False
         return self._table
 
@@ -394,13 +412,38 @@ class _Core:
         self.scenarios[b] = sc
 
     def reset_rows(self, rows: np.ndarray) -> None:
-        S.reset_rows(np.asarray(rows, dtype=np.int64), self.pool.table, self.RI, self.RF, self.VP,
+        S.reset_rows(np.asarray(rows, dtype=np.int64), *self.pool.table, self.RI, self.RF, self.VP,
                      self.U, self.ST, self.IST, self.INIT, self.CFG, self.LO, self.HI, self.OBS,
                      self.INFO)
 
+    def step(self, live: np.ndarray, threads: int) -> None:
+        """Step the live rows; ``threads`` > 1 splits the rows into chunks run in threads (the
+        kernel releases the GIL; a busy machine then just serialises them)."""
+        args = self.args()
+        if threads <= 1:
+            S.step_range(0, self.n, live, *args)
+            return
+        bounds = [int(x) for x in np.linspace(0, self.n, threads + 1)]
+        pool = _thread_pool(threads - 1)
+        futs = [pool.submit(S.step_range, lo, hi, live, *args)
+                for lo, hi in itertools.pairwise(bounds[1:])]
+        S.step_range(0, bounds[1], live, *args)
+        for f in futs:
+            f.result()
+
     def args(self) -> tuple[Any, ...]:
-        return (self.pool.table, self.RI, self.RF, self.VP, self.U, self.ST, self.IST, self.ACT,
+        return (*self.pool.table, self.RI, self.RF, self.VP, self.U, self.ST, self.IST, self.ACT,
                 self.CFG, self.LO, self.HI, self.OBS, self.INFO, self.REW, self.TERM, self.TRUNC)
+
+
+_POOL: ThreadPoolExecutor | None = None
+
+
+def _thread_pool(workers: int) -> ThreadPoolExecutor:
+    global _POOL
+    if _POOL is None or _POOL._max_workers < workers:
+        _POOL = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="fatigue_sim_env")
+    return _POOL
 
 
 class _ScenarioSpec:
@@ -619,7 +662,8 @@ class LaneFollowingEnv(gym.Env[np.ndarray, np.ndarray]):
         self.observation_space, self.action_space = _spaces(self.settings)
         self.layout = self.settings.layout
         self._core = _Core(1, self.settings)
-        self._args = self._core.args()
+        self._live = np.ones(1, dtype=np.bool_)
+        self._args = (0, 1, self._live, *self._core.args())
         self._act = self._core.ACT
         self._obs = self._core.OBS[0]
         self._info = self._core.INFO[0]
@@ -664,7 +708,7 @@ class LaneFollowingEnv(gym.Env[np.ndarray, np.ndarray]):
         z = self.np_random.random(N_DRAWS)
         sc = self._spec.resolve(z, options)
         self._core.set_scenario(0, sc)
-        self._args = self._core.args()  # the road table may have been reallocated
+        self._args = (0, 1, self._live, *self._core.args())  # the road table may have changed
         self._core.reset_rows(np.zeros(1, dtype=np.int64))
         self._needs_reset = False
         info = self.state_info()
@@ -689,7 +733,7 @@ class LaneFollowingEnv(gym.Env[np.ndarray, np.ndarray]):
         elif a < -1.0:
             a = -1.0
         self._act[0] = a * self._max_steering
-        S.step_one(*self._args)
+        S.step_range(*self._args)
         term = bool(self._term[0])
         trunc = bool(self._trunc[0])
         if term or trunc:
@@ -732,10 +776,11 @@ class LaneFollowingVectorEnv(VectorEnv):
         Per-sub-env overrides of the scenario arguments (``road``, ``road_seed``, ``vehicle``,
         ``speed``, ``s0``, ``init_offset``, ``init_heading``), one dict per sub-env: each
         sub-env may have its own road, vehicle and speed.
-    parallel : bool, optional
-        Step sub-envs in parallel threads (numba ``prange``) or serially; None (default) uses
-        threads from ``PARALLEL_MIN_ENVS`` (256) sub-envs on (below that, waking the threads
-        costs more than it saves, and much more on a busy machine).
+    parallel : bool or int, optional
+        Step the sub-envs in chunks on that many threads (True: ``numba.get_num_threads()``)
+        or serially (False or 1). None (default) uses threads from ``PARALLEL_MIN_ENVS`` (256)
+        sub-envs on; below that, handing work to threads costs more than it saves. The kernel
+        releases the GIL and the chunks are independent, so results do not depend on this.
     **kwargs
         As :class:`LaneFollowingEnv` (shared by all sub-envs).
 
@@ -756,7 +801,7 @@ class LaneFollowingVectorEnv(VectorEnv):
                                           "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, *, per_env: Sequence[dict[str, Any]] | None = None,
-                 parallel: bool | None = None, render_mode: str | None = None,
+                 parallel: bool | int | None = None, render_mode: str | None = None,
                  **kwargs: Any) -> None:
         self.num_envs = check_int("num_envs", num_envs, 1, 1_000_000)
         unknown = set(kwargs) - set(_DEFAULTS)
@@ -789,8 +834,13 @@ class LaneFollowingVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.layout = self.settings.layout
-        self.parallel = (self.num_envs >= PARALLEL_MIN_ENVS and numba.get_num_threads() > 1
-                         if parallel is None else bool(parallel))
+        if parallel is None:
+            parallel = self.num_envs >= PARALLEL_MIN_ENVS
+        if isinstance(parallel, bool):
+            threads = numba.get_num_threads() if parallel else 1
+        else:
+            threads = check_int("parallel", parallel, 1, 256)
+        self.threads = max(1, min(threads, self.num_envs))
         self._core = _Core(self.num_envs, self.settings)
         self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
         self._prev_done = np.zeros(self.num_envs, dtype=np.bool_)
@@ -896,8 +946,7 @@ class LaneFollowingVectorEnv(VectorEnv):
             for b in reset_rows:
                 self._reset_one(int(b), None)
             core.reset_rows(reset_rows)
-        kernel = S.step_parallel if self.parallel else S.step_serial
-        kernel(live, *core.args())
+        core.step(live, self.threads)
         if reset_rows.size:
             core.REW[reset_rows] = 0.0
             core.TERM[reset_rows] = False
