@@ -133,3 +133,27 @@ def test_observation_preview_equals_preview_profile_of_the_state():
         obs, _, _, _, info = env.step(np.array([0.01]))
     prof = preview_profile(env.road, info["s"], info["u"], env.settings.preview)
     assert obs[7:].tobytes() == prof.tobytes()
+
+
+def test_stale_numba_cache_is_dropped_when_kernels_change(tmp_path):
+    import os
+
+    from fatigue_sim.drivers._kernel_tools import drop_stale_cache
+
+    mod = tmp_path / "mod.py"
+    dep = tmp_path / "dep.py"
+    mod.write_text("")
+    dep.write_text("")
+    cache = tmp_path / "__pycache__"
+    cache.mkdir()
+    old = cache / "mod.f-1.py311.nbi"
+    fresh = cache / "mod.g-2.py311.nbc"
+    other = cache / "other.f-1.py311.nbi"
+    for f in (old, fresh, other):
+        f.write_text("x")
+    os.utime(old, (1000, 1000))
+    os.utime(other, (1000, 1000))
+    os.utime(dep, (2000, 2000))
+    os.utime(fresh, (3000, 3000))
+    drop_stale_cache(str(mod), str(dep))
+    assert not old.exists() and fresh.exists() and other.exists()

@@ -2,7 +2,8 @@
 
 The physics is not reimplemented here: every kernel calls the functions of
 :mod:`fatigue_sim._kernels` (``road_frame``, ``project``, ``road_curvature``, ``lateral_accel``,
-``half_step_map``, ``vehicle_advance``; compiled inline, see :mod:`._inline`) in exactly the
+``half_step_map``, ``vehicle_advance``; compiled inline, see
+:mod:`fatigue_sim.drivers._kernel_tools`) in exactly the
 order of ``closed_loop_kernel`` (DESIGN.md §3.3), with the agent's action in place of the driver
 model. The one exception is :func:`preview_row`, the preview profile: the arithmetic of
 ``_kernels.preview_point`` / ``road_eval`` written as one loop over the grid points, which runs
@@ -24,9 +25,10 @@ import math
 from numba import njit
 
 from .. import _kernels
-from ._inline import drop_stale_cache, inlined
+from ..drivers import _kernel_tools
+from ..drivers._kernel_tools import drop_stale_cache, inlined
 
-drop_stale_cache(__file__, _kernels.__file__, __file__.replace("_step.py", "_inline.py"))
+drop_stale_cache(__file__, _kernels.__file__, _kernel_tools.__file__)
 K = inlined(_kernels)
 
 _JIT = {"cache": True, "nogil": True}

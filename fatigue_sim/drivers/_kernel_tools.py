@@ -1,4 +1,7 @@
-"""The kernels of :mod:`fatigue_sim._kernels`, unchanged, compiled for inlining into env steps.
+"""Tools for numba code built on :mod:`fatigue_sim._kernels` (used by the env and driver steps).
+
+:func:`inlined` gives the kernels of :mod:`fatigue_sim._kernels`, unchanged, compiled for
+inlining into the env step.
 
 A numba function that calls another compiled function pays a call with every array exploded
 into its fields; in the env step (hundreds of calls per sub-env per step, 1024 sub-envs) that
