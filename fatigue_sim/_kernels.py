@@ -69,7 +69,7 @@ def tf_coefficients_packed(p, u):
 # --------------------------------------------------------------------------------------------
 # road
 # --------------------------------------------------------------------------------------------
-@njit(inline="always", **_JIT)
+@njit(**_JIT)
 def hermite_xy(RX, RY, RTX, RTY, j, t, ds):
     """Cubic Hermite position between knots j and j+1 at fraction t (the one formula)."""
     t2 = t * t
@@ -502,6 +502,7 @@ def closed_loop_kernel(RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS,
         vp = VP[b]
         dvp = DVP[b]
         alphas = (math.exp(-dt / DP[b, 0, DRV_TH]), math.exp(-dt / DP[b, 1, DRV_TH]))
+        delays = (DP[b, 0, DRV_TD] / dt, DP[b, 1, DRV_TD] / dt)
         hist = np.zeros(N)
         # initial state: on the road at s0, offset y0, heading error heading0, v = r = 0
         s = INIT[b, 0]
@@ -539,7 +540,7 @@ def closed_loop_kernel(RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS,
             hist[k] = ck
             # 3. delay, 4. lag, 5. disturbance
             alpha = alphas[sec]
-            delta = alpha * delta + (1.0 - alpha) * delayed_command(hist, k, dp[DRV_TD] / dt)
+            delta = alpha * delta + (1.0 - alpha) * delayed_command(hist, k, delays[sec])
             noise = dp[DRV_NOISE] * Z[b, k]
             dsw = delta + noise
             OS[b, k] = s
