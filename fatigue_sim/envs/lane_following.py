@@ -492,11 +492,15 @@ class _ScenarioSpec:
 
 
 def _settings_and_spec(kw: dict[str, Any]) -> tuple[EnvSettings, _ScenarioSpec]:
+    preview, reward = kw["preview"] or PreviewGrid(), kw["reward"] or RewardConfig()
+    if isinstance(preview, dict):  # JSON-friendly forms (e.g. from a saved model's metadata)
+        preview = PreviewGrid(**preview)
+    if isinstance(reward, dict):
+        reward = RewardConfig(**reward)
     settings = EnvSettings(
         dt=kw["dt"], action_repeat=kw["action_repeat"], duration=kw["duration"],
         dtype=kw["dtype"], half_width=kw["half_width"], max_steering=kw["max_steering"],
-        max_speed=kw["max_speed"], preview=kw["preview"] or PreviewGrid(),
-        reward=kw["reward"] or RewardConfig())
+        max_speed=kw["max_speed"], preview=preview, reward=reward)
     spec = _ScenarioSpec(kw["road"], kw["road_seed"], kw["n_road_seeds"], kw["vehicle"],
                          kw["speed"], kw["s0"],
                          kw["init_offset"], kw["init_heading"], settings.half_width,
@@ -606,7 +610,8 @@ class LaneFollowingEnv(gym.Env[np.ndarray, np.ndarray]):
     * ``dtype`` (``"float32"``): observation and action dtype; ``"float64"`` for exact work.
     * ``half_width`` (3.5 m) road half-width; ``max_steering`` (4 rad) steering-wheel angle of
       action ±1; ``max_speed`` (40 m/s) speed bound of the observation.
-    * ``preview`` (``PreviewGrid()``), ``reward`` (``RewardConfig()``).
+    * ``preview`` (``PreviewGrid()``), ``reward`` (``RewardConfig()``); dicts of their fields
+      are accepted too.
     * ``s0`` (0 m) start station; ``init_offset``, ``init_heading`` (0) ranges of the random
       initial offset [m] and heading error [rad].
     * ``render_mode`` (None): ``"rgb_array"`` draws the top view (road, track, car, preview

@@ -1,0 +1,242 @@
+#!/usr/bin/env python
+"""Throughput of fatigue_sim/LaneFollowing-v0 beside its peers, measured in one process.
+
+Peers: Gymnasium's CartPole-v1 (``gym.make``) and ``CartPoleVectorEnv`` (1024 envs), and
+highway-env's ``lane-keeping-v0`` (``gym.make``). Every env gets pre-drawn actions from its
+action space (a seeded generator, drawn before the timed loop); episodes that end are reset
+inside the timed loop, as a training loop would. Each measurement is repeated (peers
+interleaved) and the medians are reported; numba compile time is measured separately and kept
+out of the timed region.
+
+Targets (issue 3): single env ≥ 0.5 × CartPole-v1 and ≥ 10 × lane-keeping-v0 steps/s; native
+vector env with 1024 sub-envs ≥ 0.1 × CartPoleVectorEnv env-steps/s and ≥ 200 × lane-keeping-v0
+single-env steps/s.
+
+With ``--rl-model PATH`` (a model saved by ``scripts/train_rl_driver.py``) it also compares the
+RMS lateral offset of the RL driver with the paper's preview-follower and the classic drivers on
+the same episodes.
+
+Usage::
+
+    python scripts/bench_env.py                      # throughput, 5 repeats
+    python scripts/bench_env.py --repeats 9 --json bench_env.json
+    python scripts/bench_env.py --rl-model models/ppo_lane --episodes 32
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import fatigue_sim  # noqa: F401  (registers fatigue_sim/LaneFollowing-v0)
+
+ENV_ID = "fatigue_sim/LaneFollowing-v0"
+
+
+def _actions(space: gym.Space, n: int, seed: int) -> list[Any]:
+    rng = np.random.default_rng(seed)
+    if isinstance(space, gym.spaces.Discrete):
+        return [int(a) for a in rng.integers(0, space.n, n)]
+    lo, hi = space.low, space.high
+    return list(rng.uniform(lo, hi, (n, *space.shape)).astype(space.dtype))
+
+
+def _vector_actions(space: gym.Space, n: int, seed: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    if isinstance(space, gym.spaces.MultiDiscrete):
+        return list(rng.integers(0, space.nvec, (n, *space.shape)))
+    return list(rng.uniform(space.low, space.high, (n, *space.shape)).astype(space.dtype))
+
+
+def time_single(env: gym.Env, actions: list[Any]) -> tuple[float, int]:
+    """Steps per second over the pre-drawn actions (resets included) and the episode count."""
+    env.reset(seed=0)
+    episodes = 0
+    t0 = time.perf_counter()
+    for a in actions:
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            env.reset()
+            episodes += 1
+    return len(actions) / (time.perf_counter() - t0), episodes
+
+
+def time_vector(env: Any, actions: list[np.ndarray]) -> tuple[float, float]:
+    """Env-steps per second (num_envs x steps / s) and the mean number of episode ends per step."""
+    env.reset(seed=0)
+    ends = 0
+    t0 = time.perf_counter()
+    for a in actions:
+        _, _, term, trunc, _ = env.step(a)
+        ends += int(np.count_nonzero(term | trunc))
+    dt = time.perf_counter() - t0
+    return env.num_envs * len(actions) / dt, ends / len(actions)
+
+
+def throughput(args: argparse.Namespace) -> dict[str, Any]:
+    import highway_env  # noqa: F401  (registers lane-keeping-v0)
+
+    out: dict[str, Any] = {"load_before": os.getloadavg()}
+    t0 = time.perf_counter()
+    ours = gym.make(ENV_ID)
+    ours.reset(seed=0)
+    ours.step(ours.action_space.sample())
+    out["compile_single_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ours_vec = gym.make_vec(ENV_ID, num_envs=args.num_envs, vectorization_mode="vector_entry_point",
+                            parallel=args.threads if args.threads else None)
+    ours_vec.reset(seed=0)
+    ours_vec.step(ours_vec.action_space.sample())
+    out["compile_vector_s"] = time.perf_counter() - t0
+    out["vector_threads"] = ours_vec.unwrapped.threads
+    ours_serial = gym.make_vec(ENV_ID, num_envs=args.num_envs,
+                               vectorization_mode="vector_entry_point", parallel=False)
+    cart = gym.make("CartPole-v1")
+    cart_vec = gym.make_vec("CartPole-v1", num_envs=args.num_envs,
+                            vectorization_mode="vector_entry_point")
+    lk = gym.make("lane-keeping-v0")
+    singles = {
+        "cartpole": (cart, _actions(cart.action_space, args.steps_single, 1)),
+        "ours": (ours, _actions(ours.action_space, args.steps_single, 2)),
+        "lane_keeping": (lk, _actions(lk.action_space, args.steps_highway, 3)),
+    }
+    vectors = {
+        "cartpole_vec": (cart_vec, _vector_actions(cart_vec.action_space, args.steps_vector, 4)),
+        "ours_vec": (ours_vec, _vector_actions(ours_vec.action_space, args.steps_vector, 5)),
+        "ours_vec_serial": (ours_serial,
+                            _vector_actions(ours_serial.action_space, args.steps_vector, 5)),
+    }
+    for env, acts in list(singles.values()):  # warm-up outside the timed region
+        time_single(env, acts[:50])
+    for env, acts in list(vectors.values()):
+        time_vector(env, acts[:3])
+    runs: dict[str, list[float]] = {k: [] for k in (*singles, *vectors)}
+    extra: dict[str, list[float]] = {k: [] for k in (*singles, *vectors)}
+    for rep in range(args.repeats):
+        for name, (env, acts) in singles.items():
+            rate, eps = time_single(env, acts)
+            runs[name].append(rate)
+            extra[name].append(eps)
+        for name, (env, acts) in vectors.items():
+            rate, ends = time_vector(env, acts)
+            runs[name].append(rate)
+            extra[name].append(ends)
+        print(f"  repeat {rep + 1}/{args.repeats}: " + ", ".join(
+            f"{k} {v[-1]:,.0f}" for k, v in runs.items()), flush=True)
+    med = {k: statistics.median(v) for k, v in runs.items()}
+    out["median_steps_per_s"] = med
+    out["runs"] = runs
+    out["episode_ends"] = {k: statistics.median(v) for k, v in extra.items()}
+    out["ratios"] = {
+        "single_vs_cartpole": med["ours"] / med["cartpole"],
+        "single_vs_lane_keeping": med["ours"] / med["lane_keeping"],
+        "vector_vs_cartpole_vec": med["ours_vec"] / med["cartpole_vec"],
+        "vector_vs_lane_keeping": med["ours_vec"] / med["lane_keeping"],
+        "vector_serial_vs_cartpole_vec": med["ours_vec_serial"] / med["cartpole_vec"],
+    }
+    out["targets"] = {"single_vs_cartpole": 0.5, "single_vs_lane_keeping": 10.0,
+                      "vector_vs_cartpole_vec": 0.1, "vector_vs_lane_keeping": 200.0}
+    out["load_after"] = os.getloadavg()
+    for env in (ours, cart, lk):
+        env.close()
+    for env in (ours_vec, ours_serial, cart_vec):
+        env.close()
+    return out
+
+
+def rl_comparison(args: argparse.Namespace) -> dict[str, Any]:
+    from fatigue_sim.drivers import (
+        DriverParams,
+        PIDLaneKeeper,
+        PreviewFollowerDriver,
+        PurePursuitDriver,
+        SB3PolicyDriver,
+        StanleyDriver,
+    )
+    from fatigue_sim.envs import LaneFollowingVectorEnv
+    from fatigue_sim.rollout import rollout
+
+    rl = SB3PolicyDriver.load(args.rl_model)
+    kw = dict(rl.env_kwargs)
+    kw["duration"] = args.duration
+    env = LaneFollowingVectorEnv(num_envs=args.episodes, **kw)
+    drivers = {
+        "RL (" + rl.algo + ")": rl,
+        "paper preview-follower (Tp 1.2, Th 0.10, td 0.20, no noise)":
+            PreviewFollowerDriver(DriverParams(1.2, 0.10, 0.20)),
+        "pure pursuit": PurePursuitDriver(),
+        "Stanley": StanleyDriver(),
+        "PID lane keeper": PIDLaneKeeper(),
+    }
+    res: dict[str, Any] = {"env_kwargs": {k: repr(v) for k, v in kw.items()},
+                           "episodes": args.episodes}
+    for name, drv in drivers.items():
+        t0 = time.perf_counter()
+        tr = rollout(env, drv, seed=args.seed)
+        valid = tr.extras["valid"]
+        y = np.where(valid, tr.y, 0.0)
+        rms = np.sqrt((y * y).sum(axis=1) / valid.sum(axis=1))
+        res[name] = {"rms_y_median_m": float(np.median(rms)), "rms_y_mean_m": float(rms.mean()),
+                     "rms_y_max_m": float(rms.max()), "left_road": int(tr.diverged.sum()),
+                     "seconds": time.perf_counter() - t0}
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--num-envs", type=int, default=1024)
+    p.add_argument("--steps-single", type=int, default=20000)
+    p.add_argument("--steps-highway", type=int, default=2000)
+    p.add_argument("--steps-vector", type=int, default=200)
+    p.add_argument("--threads", type=int, default=0,
+                   help="threads of the vector env (0: its default)")
+    p.add_argument("--rl-model", help="compare this SB3 model (train_rl_driver.py) with the "
+                                      "paper's driver; skips the throughput part")
+    p.add_argument("--episodes", type=int, default=32)
+    p.add_argument("--duration", type=float, default=60.0)
+    p.add_argument("--seed", type=int, default=1000)
+    p.add_argument("--json", help="write the results to this JSON file")
+    args = p.parse_args(argv)
+    results: dict[str, Any] = {"python": sys.version.split()[0], "numpy": np.__version__,
+                               "gymnasium": gym.__version__, "cpus": os.cpu_count()}
+    if args.rl_model:
+        results["rl"] = rl_comparison(args)
+        for name, r in results["rl"].items():
+            if isinstance(r, dict) and "rms_y_median_m" in r:
+                print(f"{name:62s} RMS y median {100 * r['rms_y_median_m']:6.2f} cm, mean "
+                      f"{100 * r['rms_y_mean_m']:6.2f} cm, max {100 * r['rms_y_max_m']:6.2f} cm, "
+                      f"left the road {r['left_road']}/{args.episodes}")
+    else:
+        print(f"throughput: {args.repeats} repeats, {args.num_envs} sub-envs, load "
+              f"{os.getloadavg()[0]:.2f}", flush=True)
+        results["throughput"] = r = throughput(args)
+        med = r["median_steps_per_s"]
+        print(f"\ncompile (first reset + step): single {r['compile_single_s']:.1f} s, vector "
+              f"{r['compile_vector_s']:.1f} s; vector env threads: {r['vector_threads']}")
+        print("median steps/s (vector: env-steps/s):")
+        for k, v in med.items():
+            print(f"  {k:18s} {v:14,.0f}   (episode ends per step/run: "
+                  f"{r['episode_ends'][k]:.2f})")
+        print("ratios (target):")
+        for k, v in r["ratios"].items():
+            tgt = r["targets"].get(k)
+            verdict = "" if tgt is None else (" PASS" if v >= tgt else " FAIL")
+            print(f"  {k:30s} {v:10.3f}" + ("" if tgt is None else f"   (>= {tgt:g}){verdict}"))
+        print(f"load average before/after: {r['load_before'][0]:.2f} / {r['load_after'][0]:.2f}")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(results, fh, indent=2, default=float)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
