@@ -166,8 +166,9 @@ def test_random_actions_never_leave_nan_or_bounds_and_episodes_end():
         assert np.isfinite(r) and all(np.isfinite(info[k]) for k in INFO_KEYS)
         if term or trunc:
             ends["terminated" if term else "truncated"] += 1
-            if term:
-                assert abs(info["y"]) > 3.5
+            if term:  # off the road or diverged as simulate() defines it
+                assert (abs(info["y"]) > 3.5 or abs(info["yddot"]) > 15.0
+                        or abs(info["heading_error"]) > math.pi / 2)
             env.reset()
     assert ends["terminated"] > 0  # full-lock steering leaves the road
 
@@ -214,6 +215,24 @@ def test_termination_when_leaving_the_road_and_reward():
     _, r1, *_ = env.step(np.array([0.05]))
     assert r0 == pytest.approx(1 - 0.01 * (0.2 / 0.01) ** 2, abs=1e-6)
     assert 0.99 < r1 <= 1.0
+
+
+def test_divergence_terminates_as_in_simulate():
+    env = _short_env(dtype="float64", speed=25.0, duration=10.0)
+    env.reset(seed=0)
+    while True:  # full lock at 25 m/s: a_y far beyond 15 m/s² long before the road edge
+        _, _, term, trunc, info = env.step(np.array([1.0]))
+        if term or trunc:
+            break
+    assert term and abs(info["yddot"]) > 15.0 and abs(info["y"]) < 3.5
+    env = _short_env(dtype="float64", speed=25.0, duration=10.0, max_lateral_accel=1e3,
+                     max_heading_error=3.0)
+    env.reset(seed=0)
+    while True:
+        _, _, term, trunc, info = env.step(np.array([1.0]))
+        if term or trunc:
+            break
+    assert term and abs(info["y"]) > 3.5
 
 
 def test_info_true_state_and_heading_error():

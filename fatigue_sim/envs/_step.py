@@ -43,8 +43,8 @@ I_K, I_STEPS, I_DIV = range(3)
 N_IST = 3
 # CFG entries
 (CFG_DT, CFG_DTAU, CFG_M, CFG_REPEAT, CFG_HALF_WIDTH, CFG_MAX_STEPS, CFG_W_OFFSET, CFG_W_RATE,
- CFG_RATE_REF, CFG_HORIZON, CFG_ALIVE) = range(11)
-N_CFG = 11
+ CFG_RATE_REF, CFG_HORIZON, CFG_ALIVE, CFG_MAX_AY, CFG_COS_MAX_HE) = range(13)
+N_CFG = 13
 # INFO columns (true state after the step, float64)
 INFO_KEYS: tuple[str, ...] = ("t", "s", "u", "y", "ydot", "yddot", "heading_error", "X", "Y",
                               "psi", "v", "r", "section")
@@ -278,7 +278,9 @@ def _step_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST, ACT, CFG, LO,
         q = lat / hw
         ysum += q * q
         nsub += 1
-        if abs(lat) > hw:
+        # off the road, or diverged as simulate() defines it (|a_y|, heading error)
+        if (abs(lat) > hw or abs(ST[b, S_YDD]) > CFG[CFG_MAX_AY]
+                or ST[b, S_C] * ST[b, S_TX] + ST[b, S_SN] * ST[b, S_TY] < CFG[CFG_COS_MAX_HE]):
             term = True
             break
         if ST[b, S_S] + U[b, k + 1] * horizon >= length:

@@ -94,6 +94,8 @@ class EnvSettings:
     half_width: float = 3.5
     max_steering: float = 4.0
     max_speed: float = MAX_SPEED
+    max_lateral_accel: float = 15.0
+    max_heading_error: float = math.pi / 2
     preview: PreviewGrid = field(default_factory=PreviewGrid)
     reward: RewardConfig = field(default_factory=RewardConfig)
 
@@ -115,6 +117,10 @@ class EnvSettings:
         check_scalar("half_width", self.half_width, 0.0, 20.0, lo_open=True, unit="m")
         check_scalar("max_steering", self.max_steering, 0.0, 20.0, lo_open=True, unit="rad")
         check_scalar("max_speed", self.max_speed, 1.0, MAX_SPEED, unit="m/s")
+        check_scalar("max_lateral_accel", self.max_lateral_accel, 0.0, 1e3, lo_open=True,
+                     unit="m/s^2")
+        check_scalar("max_heading_error", self.max_heading_error, 0.0, math.pi, lo_open=True,
+                     unit="rad")
         if not isinstance(self.preview, PreviewGrid):
             raise ValueError("preview must be a PreviewGrid")
         if not isinstance(self.reward, RewardConfig):
@@ -162,6 +168,8 @@ class EnvSettings:
         cfg[S.CFG_RATE_REF] = self.reward.rate_ref
         cfg[S.CFG_HORIZON] = self.preview.horizon
         cfg[S.CFG_ALIVE] = self.reward.alive
+        cfg[S.CFG_MAX_AY] = self.max_lateral_accel
+        cfg[S.CFG_COS_MAX_HE] = math.cos(self.max_heading_error)
         return cfg
 
 
@@ -500,7 +508,8 @@ def _settings_and_spec(kw: dict[str, Any]) -> tuple[EnvSettings, _ScenarioSpec]:
     settings = EnvSettings(
         dt=kw["dt"], action_repeat=kw["action_repeat"], duration=kw["duration"],
         dtype=kw["dtype"], half_width=kw["half_width"], max_steering=kw["max_steering"],
-        max_speed=kw["max_speed"], preview=preview, reward=reward)
+        max_speed=kw["max_speed"], max_lateral_accel=kw["max_lateral_accel"],
+        max_heading_error=kw["max_heading_error"], preview=preview, reward=reward)
     spec = _ScenarioSpec(kw["road"], kw["road_seed"], kw["n_road_seeds"], kw["vehicle"],
                          kw["speed"], kw["s0"],
                          kw["init_offset"], kw["init_heading"], settings.half_width,
@@ -528,7 +537,8 @@ _DEFAULTS: dict[str, Any] = {
     "road": "paper", "road_seed": None, "n_road_seeds": 16, "vehicle": "default",
     "speed": None, "dt": 0.01,
     "action_repeat": 1, "duration": 60.0, "dtype": "float32", "half_width": 3.5,
-    "max_steering": 4.0, "max_speed": MAX_SPEED, "preview": None, "reward": None, "s0": 0.0,
+    "max_steering": 4.0, "max_speed": MAX_SPEED, "max_lateral_accel": 15.0,
+    "max_heading_error": math.pi / 2, "preview": None, "reward": None, "s0": 0.0,
     "init_offset": 0.0, "init_heading": 0.0,
 }
 
@@ -590,8 +600,10 @@ class LaneFollowingEnv(gym.Env[np.ndarray, np.ndarray]):
     ## Episode End
 
     1. Termination: the centre of mass is more than ``half_width`` (default 3.5 m) from the
-       centreline (the car left the road), or the state became non-finite (``info`` then holds
-       the last finite state).
+       centreline (the car left the road), or the loop diverged as :func:`fatigue_sim.simulate`
+       defines it: |a_y| > ``max_lateral_accel`` (15 m/s²), heading error >
+       ``max_heading_error`` (π/2), or a non-finite state (``info`` then holds the last finite
+       state).
     2. Truncation: ``duration`` (default 60 s) elapsed, or the preview reaches the road's end
        (s + u·horizon ≥ road length).
 
@@ -609,7 +621,8 @@ class LaneFollowingEnv(gym.Env[np.ndarray, np.ndarray]):
       ``duration`` (60 s) time limit.
     * ``dtype`` (``"float32"``): observation and action dtype; ``"float64"`` for exact work.
     * ``half_width`` (3.5 m) road half-width; ``max_steering`` (4 rad) steering-wheel angle of
-      action ±1; ``max_speed`` (40 m/s) speed bound of the observation.
+      action ±1; ``max_speed`` (40 m/s) speed bound of the observation;
+      ``max_lateral_accel`` (15 m/s²), ``max_heading_error`` (π/2 rad) divergence limits.
     * ``preview`` (``PreviewGrid()``), ``reward`` (``RewardConfig()``); dicts of their fields
       are accepted too.
     * ``s0`` (0 m) start station; ``init_offset``, ``init_heading`` (0) ranges of the random
@@ -648,7 +661,8 @@ class LaneFollowingEnv(gym.Env[np.ndarray, np.ndarray]):
                  speed: Any = None, dt: float = 0.01,
                  action_repeat: int = 1, duration: float = 60.0, dtype: Any = "float32",
                  half_width: float = 3.5, max_steering: float = 4.0,
-                 max_speed: float = MAX_SPEED, preview: PreviewGrid | None = None,
+                 max_speed: float = MAX_SPEED, max_lateral_accel: float = 15.0,
+                 max_heading_error: float = math.pi / 2, preview: PreviewGrid | None = None,
                  reward: RewardConfig | None = None, s0: float = 0.0,
                  init_offset: float = 0.0, init_heading: float = 0.0,
                  render_mode: str | None = None) -> None:
@@ -656,6 +670,7 @@ class LaneFollowingEnv(gym.Env[np.ndarray, np.ndarray]):
                   speed=speed, dt=dt,
                   action_repeat=action_repeat, duration=duration, dtype=dtype,
                   half_width=half_width, max_steering=max_steering, max_speed=max_speed,
+                  max_lateral_accel=max_lateral_accel, max_heading_error=max_heading_error,
                   preview=preview, reward=reward, s0=s0, init_offset=init_offset,
                   init_heading=init_heading)
         self.settings, self._spec = _settings_and_spec(kw)
