@@ -166,7 +166,8 @@ def rl_comparison(args: argparse.Namespace) -> dict[str, Any]:
 
     rl = SB3PolicyDriver.load(args.rl_model)
     kw = dict(rl.env_kwargs)
-    kw["duration"] = args.duration
+    # the standard episode: from the start of the road, on the centreline (as simulate)
+    kw.update(duration=args.duration, s0=0.0, init_offset=0.0, init_heading=0.0)
     env = LaneFollowingVectorEnv(num_envs=args.episodes, **kw)
     drivers = {
         "RL (" + rl.algo + ")": rl,

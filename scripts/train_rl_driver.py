@@ -7,7 +7,7 @@ evaluates the policy on held-out seeds.
 
 The default run (the one in the README): PPO, 8 envs, decisions at action_repeat 10 (10 Hz
 steering), random paper roads (16 seeds) and the default car at the road's speed profile,
-60-s episodes, the env's reward with offset_weight 5::
+60-s episodes starting anywhere in the first 1800 m, the env's reward with offset_weight 5::
 
     python scripts/train_rl_driver.py --out models/ppo_lane --timesteps 1500000
     python scripts/bench_env.py --rl-model models/ppo_lane      # RL vs the paper's driver
@@ -32,7 +32,9 @@ def env_kwargs_from(args: argparse.Namespace) -> dict[str, Any]:
                           "n_road_seeds": args.n_road_seeds, "vehicle": args.vehicle,
                           "dt": args.dt, "action_repeat": args.action_repeat,
                           "duration": args.duration, "init_offset": args.init_offset,
-                          "init_heading": args.init_heading}
+                          "init_heading": args.init_heading,
+                          "s0": [args.s0_low, args.s0_high] if args.s0_high > args.s0_low
+                          else args.s0_low}
     if args.speed is not None:
         kw["speed"] = args.speed
     reward = {}
@@ -121,6 +123,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--dt", type=float, default=0.01)
     p.add_argument("--action-repeat", type=int, default=10)
     p.add_argument("--duration", type=float, default=60.0)
+    p.add_argument("--s0-low", type=float, default=0.0, help="start stations drawn in "
+                   "[s0-low, s0-high] m, so that training sees every part of the road")
+    p.add_argument("--s0-high", type=float, default=1800.0)
     p.add_argument("--init-offset", type=float, default=0.5)
     p.add_argument("--init-heading", type=float, default=0.02)
     p.add_argument("--offset-weight", type=float, default=5.0,

@@ -113,6 +113,11 @@ def test_reset_options_pick_road_vehicle_speed(tmp_path):
     assert info["road"].name == "large_curvature(seed=2)"
     _, info = env.reset(options={"road": road.to_json()})
     assert info["road"] == road
+    env2 = _short_env(s0=(100.0, 400.0), duration=1.0)
+    starts = [env2.reset(seed=k)[1]["s"] for k in range(5)]
+    assert all(100.0 <= x <= 400.0 for x in starts) and len(set(starts)) == 5
+    with pytest.raises(ValueError, match="s0"):
+        _short_env(s0=(5.0, 1.0))
     with pytest.raises(ValueError, match="unknown reset option"):
         env.reset(options={"speeed": 3})
     with pytest.raises(ValueError, match="speed"):

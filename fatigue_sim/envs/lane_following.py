@@ -37,7 +37,7 @@ from . import _step as S
 ENV_ID = "fatigue_sim/LaneFollowing-v0"
 MAX_SPEED = 40.0  # m/s, the paper's limit
 OPTION_KEYS = ("road", "road_seed", "vehicle", "speed", "s0", "y0", "heading0")
-N_DRAWS = 6  # uniforms drawn at every reset: road, road seed, vehicle, speed, y0, ψ0
+N_DRAWS = 7  # uniforms drawn at every reset: road, road seed, vehicle, speed, y0, ψ0, s0
 INFO_KEYS = S.INFO_KEYS
 PARALLEL_MIN_ENVS = 256
 
@@ -454,6 +454,16 @@ def _thread_pool(workers: int) -> ThreadPoolExecutor:
     return _POOL
 
 
+def _check_s0(s0: Any) -> float | tuple[float, float]:
+    """A start station [m] or a (low, high) range drawn uniformly per episode."""
+    if isinstance(s0, list | tuple):
+        if len(s0) != 2:
+            raise ValueError(f"s0 range must be (low, high), got {s0!r}")
+        lo = check_scalar("s0 low", s0[0], 0.0, None, unit="m")
+        return lo, check_scalar("s0 high", s0[1], lo, None, unit="m")
+    return check_scalar("s0", s0, 0.0, None, unit="m")
+
+
 class _ScenarioSpec:
     """Constructor-level scenario defaults and their resolution with draws and options."""
 
@@ -466,7 +476,7 @@ class _ScenarioSpec:
             "n_road_seeds", n_road_seeds, 1, 2**31)
         self.vehicle = vehicle
         self.speed = speed
-        self.s0 = check_scalar("s0", s0, 0.0, None, unit="m")
+        self.s0 = _check_s0(s0)
         self.init_offset = check_scalar("init_offset", init_offset, 0.0, half_width,
                                         hi_open=True, unit="m")
         self.init_heading = check_scalar("init_heading", init_heading, 0.0, 0.5, unit="rad")
@@ -488,7 +498,9 @@ class _ScenarioSpec:
                                        self.n_road_seeds)
         vehicle = resolve_vehicle(opt.get("vehicle", self.vehicle), z[2])
         speed = resolve_speed(opt.get("speed", self.speed), z[3], self.max_speed)
-        s0 = check_scalar("s0", opt.get("s0", self.s0), 0.0, None, unit="m")
+        s0 = _check_s0(opt.get("s0", self.s0))
+        if isinstance(s0, tuple):
+            s0 = s0[0] + z[6] * (s0[1] - s0[0])
         hw = self.half_width
         y0 = opt["y0"] if "y0" in opt else self.init_offset * (2.0 * z[4] - 1.0)
         y0 = check_scalar("y0", y0, -hw, hw, lo_open=True, hi_open=True, unit="m")
@@ -593,9 +605,9 @@ class LaneFollowingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     At station ``s0`` (default 0) with lateral offset y0 ~ U(−init_offset, init_offset) and
     heading error ψ0 ~ U(−init_heading, init_heading) (both 0 by default: on the centreline,
-    aligned, as DESIGN.md §3.3), v = r = 0, previous steering 0. Every reset draws exactly six
-    uniforms from ``self.np_random`` (road choice, road seed, vehicle choice, speed, y0, ψ0),
-    whether or not they are used, so seeded resets reproduce bit for bit.
+    aligned, as DESIGN.md §3.3), v = r = 0, previous steering 0. Every reset draws exactly seven
+    uniforms from ``self.np_random`` (road choice, road seed, vehicle choice, speed, y0, ψ0,
+    s0), whether or not they are used, so seeded resets reproduce bit for bit.
 
     ## Episode End
 
@@ -625,8 +637,9 @@ class LaneFollowingEnv(gym.Env[np.ndarray, np.ndarray]):
       ``max_lateral_accel`` (15 m/s²), ``max_heading_error`` (π/2 rad) divergence limits.
     * ``preview`` (``PreviewGrid()``), ``reward`` (``RewardConfig()``); dicts of their fields
       are accepted too.
-    * ``s0`` (0 m) start station; ``init_offset``, ``init_heading`` (0) ranges of the random
-      initial offset [m] and heading error [rad].
+    * ``s0`` (0 m) start station, or a ``(low, high)`` range drawn per episode;
+      ``init_offset``, ``init_heading`` (0) ranges of the random initial offset [m] and heading
+      error [rad].
     * ``render_mode`` (None): ``"rgb_array"`` draws the top view (road, track, car, preview
       points) and live traces of y and δ_sw.
 
