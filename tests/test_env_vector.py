@@ -157,3 +157,22 @@ def test_stale_numba_cache_is_dropped_when_kernels_change(tmp_path):
     os.utime(fresh, (3000, 3000))
     drop_stale_cache(str(mod), str(dep))
     assert not old.exists() and fresh.exists() and other.exists()
+
+
+def test_native_vector_env_equals_gymnasium_sync_vector_env():
+    kw = {"road_seed": None, "n_road_seeds": 4, "vehicle": "random", "duration": 0.6,
+          "init_offset": 0.3}
+    native = gym.make_vec(ENV_ID, num_envs=3, vectorization_mode="vector_entry_point", **kw)
+    sync = gym.make_vec(ENV_ID, num_envs=3, vectorization_mode="sync", **kw)
+    assert sync.metadata["autoreset_mode"] == native.metadata["autoreset_mode"]
+    o1, _ = native.reset(seed=21)
+    o2, _ = sync.reset(seed=21)
+    np.testing.assert_array_equal(o1, o2)
+    rng = np.random.default_rng(0)
+    for _ in range(140):  # two episodes of 60 steps each and autoresets
+        a = rng.uniform(-0.01, 0.01, (3, 1)).astype(np.float32)
+        r1 = native.step(a)
+        r2 = sync.step(a)
+        for x, y in zip(r1[:4], r2[:4]):
+            np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(r1[4]["s"], r2[4]["s"])
