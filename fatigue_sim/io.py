@@ -31,6 +31,8 @@ FORMATS = ("parquet", "csv")
 
 def _episode_meta(traj: Trajectory) -> list[dict[str, Any]]:
     def one(drv: Any) -> dict[str, Any]:
+        if not hasattr(drv, "params") or not hasattr(drv, "form"):  # other drivers (rollout)
+            return {"driver": type(drv).__name__, "repr": repr(drv)}
         return {**drv.params.as_dict(), "form": drv.form, "blend": drv.blend,
                 "u_min": drv.u_min,
                 "vehicle": None if drv.vehicle is None else drv.vehicle.to_dict()}
