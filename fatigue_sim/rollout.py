@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from .drivers.preview_follower import PreviewFollowerDriver
 from .drivers.protocol import layout_of
 from .envs.lane_following import LaneFollowingEnv, LaneFollowingVectorEnv
 from .simulate import Trajectory
@@ -50,6 +51,17 @@ class RolloutTrajectory(Trajectory):
 
 def _unwrapped_env(env: Any) -> Any:
     return getattr(env, "unwrapped", env)
+
+
+def _recorded_driver(driver: Any, row: int) -> Any:
+    """The driver to record for a row: a sampling driver (FatigueLevelDriver) is recorded as
+    the preview-follower with the parameters it drew for that episode (the ground truth)."""
+    params = getattr(driver, "row_params", None)
+    if params is None or not isinstance(driver, PreviewFollowerDriver):
+        return driver
+    veh = driver.internal_vehicle(driver.vehicle_hint(row))
+    return PreviewFollowerDriver(params[row], veh, form=driver.form, blend=driver.blend,
+                                 u_min=driver.u_min)
 
 
 def rollout(env: Any, driver: Any, seed: int | None = None, *,
@@ -146,8 +158,8 @@ def rollout(env: Any, driver: Any, seed: int | None = None, *,
     return RolloutTrajectory(
         **fields, delta_sw=np.asarray(dsw), delta_cmd=np.asarray(dcmd), noise=np.asarray(noise),
         diverged=np.bool_(terminated), diverged_at=np.int64(n - 1 if terminated else -1),
-        dt=lay.step_period, preview=lay.preview, road=road, vehicle=vehicle, driver=driver,
-        seed=seed, extras=extras)
+        dt=lay.step_period, preview=lay.preview, road=road, vehicle=vehicle,
+        driver=_recorded_driver(driver, 0), seed=seed, extras=extras)
 
 
 def _rollout_vector(env: Any, base: LaneFollowingVectorEnv, driver: Any, obs: np.ndarray,
@@ -224,7 +236,7 @@ def _rollout_vector(env: Any, base: LaneFollowingVectorEnv, driver: Any, obs: np
     return RolloutTrajectory(
         **F, diverged=terminated.copy(), diverged_at=div_at, dt=lay.step_period,
         preview=lay.preview, road=tuple(sc.road for sc in base.scenarios), vehicle=vehicles,
-        driver=(driver,) * n, seed=seeds, extras=extras)
+        driver=tuple(_recorded_driver(driver, i) for i in range(n)), seed=seeds, extras=extras)
 
 
 def _accepts_num_envs(driver: Any) -> bool:

@@ -111,6 +111,7 @@ def test_fatigue_level_driver_samples_ground_truth_per_episode():
     drv = FatigueLevelDriver("moderate", "novice", vehicle=VehicleParams())
     tr = rollout(env, drv, seed=42)
     p = drv.episode_params
+    assert tr.driver.params == p  # the trajectory records the episode's ground truth
     ref = sample_driver_params("moderate", "novice", "gentle", VehicleParams(), 30.0, 1,
                                seeding.stream(42, seeding.PARAMETERS)).params()[0]
     assert p == ref
