@@ -159,7 +159,8 @@ def test_identify_result_is_rich_and_serialisable(noisy, tmp_path):
     res = identify(noisy, vehicle=CAR, method="lsq", seed=0, holdout=0.2)
     for k in ("Tp", "Th", "td", "Tp-td", "Th+td"):
         iv = res.intervals[k]
-        assert iv.low < iv.estimate < iv.high and iv.method == "profile" and iv.level == 0.95
+        assert iv.low < iv.estimate < iv.high and iv.method.startswith("profile")
+        assert iv.level == 0.95
     assert res.combinations["Tp-td"] == pytest.approx(res.params["Tp"] - res.params["td"])
     assert res.sigma == pytest.approx(TRUTH.noise_std, rel=0.1)
     assert res.whiteness["white"] and len(res.whiteness["acf"]) == 25
@@ -241,3 +242,20 @@ def test_objective_config_object_is_accepted(noisy):
     cfg = ObjectiveConfig(kind="paper", weights=(1.0, 0.0, 1.0), restart=1.0, warmup=3.0)
     r = identify(noisy, vehicle=CAR, method="lsq", objective=cfg, seed=0, **FAST)
     assert r.objective == "paper" and r.info["weights"] == [1.0, 0.0, 1.0]
+
+
+def test_ask_tell_states_reproduce_minimize():
+    from fatigue_sim.identification import QGA, RCQGA
+
+    bounds = np.array([[-2.0, 2.0]] * 3)
+    for cls, kw in ((RCQGA, {"gen_max": 5}), (QGA, {"gen_max": 5})):
+        ident = cls(**kw)
+        st = ident.start(bounds, np.random.default_rng(np.random.SeedSequence(9)))
+        best = np.inf
+        while not st.done:
+            X = st.ask()
+            f = _rosen(X)
+            best = min(best, float(f.min()))
+            st.tell(f)
+        r = minimize(_rosen, bounds, ident, rng=np.random.default_rng(np.random.SeedSequence(9)))
+        assert r.fun == best and r.nfev == ident.default_budget()

@@ -390,7 +390,7 @@ def identify(records: Any, road: Road | Sequence[Road] | None = None,
     b = check_bounds(bounds, obj)
     ident = get_identifier(method, **(options or {}))
     ss = np.random.SeedSequence(seed)
-    s_ident, s_boot, s_polish = ss.spawn(3)
+    s_ident, s_boot, s_polish, s_iv = ss.spawn(4)
     timings: dict[str, float] = {"setup": time.perf_counter() - t_start}
 
     # ---- the identifier ---------------------------------------------------------------------
@@ -438,7 +438,8 @@ def identify(records: Any, road: Road | Sequence[Road] | None = None,
         x_ml, rss_min, n1 = ml_refine(ml_obj, x, b)
         n_iv += n1
         if iv_method == "profile":
-            ivs, n2 = profile_intervals(ml_obj, x_ml, b, level, rss_min=rss_min)
+            ivs, n2, x_ml = profile_intervals(ml_obj, x_ml, b, level, rss_min=rss_min,
+                                              rng=np.random.default_rng(s_iv))
         else:
             ivs, n2 = wald_intervals(ml_obj, x_ml, b, level)
         n_iv += n2
@@ -465,8 +466,12 @@ def identify(records: Any, road: Road | Sequence[Road] | None = None,
     info["identifier_extra"] = {k: v for k, v in res.extra.items()
                                 if isinstance(v, list | dict | int | float | str)}
     info["status"] = res.status
+    message = str(res.message)
     if x_ml is not None:
         info["ml_params"] = dict(zip(PARAM_NAMES, (float(v) for v in x_ml)))
+        if cfg.kind == "ml" and float(ml_obj(x_ml)) < cost * (1 - 1e-9):
+            message += ("; the interval computation found a lower cost than the identifier "
+                        f"at {info['ml_params']} (the identifier stopped in a local minimum)")
     if cfg.kind == "paper" and iv_method in ("profile", "wald"):
         info["note"] = ("intervals are the δ_sw likelihood's, centred on the ML estimate, not "
                         "on the J_E estimate")
@@ -477,7 +482,7 @@ def identify(records: Any, road: Road | Sequence[Road] | None = None,
         n_evals_intervals=n_iv, polished=polish, params_before_polish=before,
         cost_before_polish=cost_before, fit=fit, fit_validation=fit_val, intervals=ivs,
         interval_method=iv_method, combinations=combos, sigma=sigma, whiteness=white,
-        stability=stab, message=str(res.message), seed=seed, bounds=b, timings=timings,
+        stability=stab, message=message, seed=seed, bounds=b, timings=timings,
         info=info, bootstrap_replicates=reps, _objective=obj)
 
 

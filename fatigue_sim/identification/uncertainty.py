@@ -100,15 +100,18 @@ def _jacobian(c: _Counted, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, rel: f
     return np.stack([(R[2 * j] - R[2 * j + 1]) / (hp[j] + hm[j]) for j in range(D)], axis=1)
 
 
-def ml_refine(obj: ReplayObjective, x: np.ndarray, bounds: np.ndarray, *, max_nfev: int = 200
-              ) -> tuple[np.ndarray, float, int]:
-    """Tight bounded least squares on the raw δ_sw residuals from x: (θ_ml, RSS_min, n_evals)."""
+def ml_refine(obj: ReplayObjective, x: np.ndarray, bounds: np.ndarray, *, max_nfev: int = 200,
+              tol: float = 1e-15) -> tuple[np.ndarray, float, int]:
+    """Bounded least squares on the raw δ_sw residuals from x: (θ_ml, RSS_min, n_evals).
+
+    ``tol`` is scipy's ftol = xtol = gtol (default 1e-15, tight).
+    """
     c = _Counted(obj)
     lo, hi = bounds[:, 0], bounds[:, 1]
     x0 = np.clip(x, lo + 1e-10 * (hi - lo), hi - 1e-10 * (hi - lo))
     res = scipy.optimize.least_squares(
         lambda z: c.raw(z)[0], x0, jac=lambda z: _jacobian(c, z, lo, hi), bounds=(lo, hi),
-        method="trf", x_scale=hi - lo, ftol=1e-15, xtol=1e-15, gtol=1e-15, max_nfev=max_nfev)
+        method="trf", x_scale=hi - lo, ftol=tol, xtol=tol, gtol=tol, max_nfev=max_nfev)
     rss = float(c.rss(res.x)[0])
     return res.x, rss, c.n
 
@@ -144,21 +147,14 @@ def wald_intervals(obj: ReplayObjective, x: np.ndarray, bounds: np.ndarray, leve
 
 
 class _Profile:
-    """RSS minimised with one linear quantity held fixed, warm-started along the profile."""
+    """RSS minimised over the other two directions with one linear quantity g(θ) = c held."""
 
-    def __init__(self, c: _Counted, name: str, x_hat: np.ndarray, bounds: np.ndarray,
-                 cov: np.ndarray) -> None:
+    def __init__(self, c: _Counted, name: str, bounds: np.ndarray) -> None:
         self.c = c
         self.a = np.array(QUANTITIES[name])
         self.dep = _DEPENDENT[name]
         self.free = [j for j in range(3) if j != self.dep]
         self.bounds = bounds
-        self.x_hat = x_hat
-        # quadratic-approximation path θ(c) = θ̂ + (c − ĝ) Σa / aᵀΣa: the start of each inner
-        # solve, so that the profile is a deterministic function of c
-        sa = cov @ self.a
-        self.path = sa / float(self.a @ sa)
-        self.g_hat = float(self.a @ x_hat)
 
     def theta(self, cval: float, z: np.ndarray) -> np.ndarray:
         """θ with the free coordinates z and g(θ) = cval."""
@@ -188,118 +184,283 @@ class _Profile:
         lo, hi = self.free_bounds(cval)
         return bool(np.all(lo < hi))
 
-    def rss(self, cval: float) -> float:
+    def _batch(self, cval: float, z: np.ndarray, lo: np.ndarray, hi: np.ndarray, h: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Residual and central-difference Jacobian at z from one batch of 1 + 2·dim points."""
+        hp = np.minimum(h, hi - z)
+        hm = np.minimum(h, z - lo)
+        pts = [self.theta(cval, z)]
+        for j in range(z.size):
+            for step in (hp[j], -hm[j]):
+                zz = z.copy()
+                zz[j] += step
+                pts.append(self.theta(cval, zz))
+        R = self.c.raw(np.array(pts))
+        J = np.stack([(R[1 + 2 * j] - R[2 + 2 * j]) / (hp[j] + hm[j]) for j in range(z.size)],
+                     axis=1)
+        return R[0], J
+
+    def solve(self, cval: float, z0: np.ndarray, rtol: float = 1e-9
+              ) -> tuple[float, np.ndarray]:
+        """(min RSS, argmin z) at g = cval: bounded Levenberg–Marquardt from z0.
+
+        Each iteration is one batch (the trial point and its Jacobian together); it stops when
+        the RSS improves by less than ``rtol`` relative (1e-9: LR = n log(RSS/RSS_min) to
+        ~1e-5 for n ≈ 6000) or the step is below 1e-10 of the box.
+        """
         lo, hi = self.free_bounds(cval)
         if not np.all(lo < hi):
-            return math.inf
+            return math.inf, z0
         span = hi - lo
-        guess = (self.x_hat + (cval - self.g_hat) * self.path)[self.free]
-        z0 = np.clip(guess, lo + 1e-9 * span, hi - 1e-9 * span)
-        c = self.c
-
-        def fun(z: np.ndarray) -> np.ndarray:
-            return c.raw(self.theta(cval, z))[0]
-
-        def jac(z: np.ndarray) -> np.ndarray:
-            h = 1e-6 * span
-            hp = np.minimum(h, hi - z)
-            hm = np.minimum(h, z - lo)
-            pts = []
-            for j in range(z.size):
-                for s in (hp[j], -hm[j]):
-                    zz = z.copy()
-                    zz[j] += s
-                    pts.append(self.theta(cval, zz))
-            R = c.raw(np.array(pts))
-            return np.stack([(R[2 * j] - R[2 * j + 1]) / (hp[j] + hm[j])
-                             for j in range(z.size)], axis=1)
-
-        res = scipy.optimize.least_squares(fun, z0, jac=jac, bounds=(lo, hi), method="trf",
-                                           x_scale=span, ftol=1e-13, xtol=1e-13, gtol=1e-13,
-                                           max_nfev=100)
-        return float(2.0 * res.cost)
-
-
-def profile_intervals(obj: ReplayObjective, x_ml: np.ndarray, bounds: np.ndarray,
-                      level: float = 0.95, rss_min: float | None = None,
-                      quantities: tuple[str, ...] = tuple(QUANTITIES)
-                      ) -> tuple[dict[str, Interval], int]:
-    """Profile-likelihood intervals of the δ_sw channel at the ML estimate ``x_ml``.
-
-    Returns the intervals and the number of replay evaluations used.
-    """
-    c = _Counted(obj)
-    n = obj.n_est
-    if rss_min is None:
-        rss_min = float(c.rss(x_ml)[0])
-    q = float(scipy.stats.chi2.ppf(level, 1))
-    cov, _, nw = wald_covariance(obj, x_ml, bounds)
-    c.n += nw
-    out: dict[str, Interval] = {}
-    for name in quantities:
-        a = np.array(QUANTITIES[name])
-        g_hat = float(a @ x_ml)
-        se = math.sqrt(max(float(a @ cov @ a), 1e-30))
-        ends = []
-        flags = []
-        for sign in (-1.0, 1.0):
-            prof = _Profile(c, name, x_ml, bounds, cov)
-
-            def signed_root(cv: float, prof: _Profile = prof) -> float:
-                rss = prof.rss(cv)
-                lr = n * math.log(max(rss, rss_min) / rss_min) if math.isfinite(rss) else 1e300
-                return math.sqrt(max(lr, 0.0)) - math.sqrt(q)
-
-            # the quantity's feasible range along this direction
-            lim = _feasible_limit(prof, g_hat, sign, se)
-            step = math.sqrt(q) * se
-            inner = g_hat
-            cv = g_hat + sign * step
-            end, at_bound = None, False
-            for _ in range(30):
-                if (cv - lim) * sign >= 0:
-                    cv = lim
-                if signed_root(cv) >= 0:
-                    a_, b_ = sorted((inner, cv))
-                    try:
-                        end = float(scipy.optimize.brentq(signed_root, a_, b_, xtol=1e-4 * se,
-                                                          rtol=1e-10, maxiter=60))
-                    except ValueError:  # an inner solve that missed its minimum: keep the bracket
-                        end = cv
+        h = 1e-6 * span
+        z = np.clip(np.asarray(z0, dtype=float), lo, hi)
+        r, J = self._batch(cval, z, lo, hi, h)
+        f = float(r @ r)
+        mu = 1e-4
+        for _ in range(40):
+            g = J.T @ r
+            A = J.T @ J
+            free = ~(((z <= lo) & (g > 0)) | ((z >= hi) & (g < 0)))
+            if not free.any():
+                break
+            Af = A[np.ix_(free, free)]
+            step = np.zeros_like(z)
+            try:
+                step[free] = -np.linalg.solve(Af + mu * np.diag(np.diag(Af) + 1e-300), g[free])
+            except np.linalg.LinAlgError:
+                mu *= 10.0
+                continue
+            zt = np.clip(z + step, lo, hi)
+            if np.all(np.abs(zt - z) <= 1e-10 * span):
+                break
+            rt = self.c.raw(self.theta(cval, zt))[0]  # the trial point alone ...
+            ft = float(rt @ rt)
+            if ft < f:
+                done = f - ft <= rtol * f
+                z, f = zt, ft
+                mu = max(mu / 3.0, 1e-12)
+                if done:
                     break
-                if cv == lim:
-                    end, at_bound = lim, True
+                r, J = self._batch(cval, z, lo, hi, h)  # ... its Jacobian only if accepted
+            else:
+                mu *= 10.0
+                if mu > 1e8:
                     break
-                inner = cv
-                step *= 2.0
-                cv = g_hat + sign * step
-            if end is None:
-                end, at_bound = cv, True
-            ends.append(end)
-            flags.append(at_bound)
-        out[name] = Interval(g_hat, min(ends), max(ends), level, "profile",
-                             (flags[0], flags[1]))
-    return out, c.n
+        return f, z
 
 
-def _feasible_limit(prof: _Profile, g_hat: float, sign: float, se: float) -> float:
+class _BetterOptimum(Exception):
+    def __init__(self, theta: np.ndarray) -> None:
+        self.theta = theta
+
+
+def _feasible_limit(prof: _Profile, g_hat: float, sign: float) -> float:
     """The farthest value of the quantity inside the box in direction ``sign`` (bisection)."""
     b = prof.bounds
-    a = prof.a
-    corner = np.where(a * sign > 0, b[:, 1], b[:, 0])
-    far = float(a @ corner)
+    corner = np.where(prof.a * sign > 0, b[:, 1], b[:, 0])
+    far = float(prof.a @ corner)
+    if prof.feasible(far - sign * 1e-12 * max(1.0, abs(far))):
+        return far - sign * 1e-12 * max(1.0, abs(far))
     lo_v, hi_v = g_hat, far
-    if prof.feasible(far):
-        return far
-    for _ in range(60):
+    for _ in range(80):
         mid = 0.5 * (lo_v + hi_v)
         if prof.feasible(mid):
             lo_v = mid
         else:
             hi_v = mid
-        if abs(hi_v - lo_v) < 1e-9 * max(se, 1e-9):
-            break
     return lo_v
+
+
+def _sweep(prof: _Profile, x0: np.ndarray, rss_min: float, n: int, q: float, se: float,
+           sign: float, stop_lr: float, max_steps: int, inside_pts: list[np.ndarray]
+           ) -> tuple[float | None, bool]:
+    """Walk the profile from the local minimum x0 in one direction with continuation.
+
+    Returns the outermost exit point from {LR ≤ q} (refined by Brent's method; None if the walk
+    never was inside) and whether the walk ended inside the set at the box; appends the θ of the
+    last step inside the set to ``inside_pts``. Raises _BetterOptimum when the walk finds a
+    lower RSS than ``rss_min``.
+    """
+    g0 = float(prof.a @ x0)
+    lim = _feasible_limit(prof, g0, sign)
+    span = abs(lim - g0)
+    if span <= 0:
+        return None, True
+
+    def lr_of(rss: float) -> float:
+        return n * math.log(rss / rss_min) if math.isfinite(rss) else math.inf
+
+    h = min(max(0.8 * se, 1e-4 * span), span / 4.0) if math.isfinite(se) and se > 0 \
+        else span / 20.0
+    c_prev, z_prev = g0, x0[prof.free].copy()
+    c_old, z_old = None, None  # the point before: linear extrapolation of the warm start
+    lr_prev = lr_of(float(prof.c.rss(x0)[0]))
+    exit_pair: tuple[float, float, np.ndarray, float, float] | None = None
+    for _ in range(max_steps):
+        c_new = c_prev + sign * h
+        at_lim = (c_new - lim) * sign >= 0
+        if at_lim:
+            c_new = lim
+        guess = z_prev if c_old is None else \
+            z_prev + (z_prev - z_old) * (c_new - c_prev) / (c_prev - c_old)
+        rss, z_new = prof.solve(c_new, guess)
+        if rss < rss_min * (1.0 - 1e-12):
+            raise _BetterOptimum(prof.theta(c_new, z_new))
+        lr = lr_of(rss)
+        if lr_prev <= q < lr:
+            exit_pair = (c_prev, c_new, z_prev.copy(), lr_prev, lr)
+            inside_pts.append(prof.theta(c_prev, z_prev))
+        c_old, z_old = c_prev, z_prev
+        c_prev, z_prev, lr_prev = c_new, z_new, lr
+        if at_lim or lr > stop_lr:
+            break
+        if lr > q:  # outside the set: walk faster towards a possible second dip
+            h *= 1.5
+    if lr_prev <= q and (c_prev - lim) * sign >= 0:
+        inside_pts.append(prof.theta(c_prev, z_prev))
+        return lim, True
+    if exit_pair is None:
+        return None, False
+    ca, cb, zs, la, lb = exit_pair
+
+    def f(cv: float) -> float:
+        r, _ = prof.solve(cv, zs)
+        return math.sqrt(max(lr_of(max(r, rss_min)), 0.0)) - math.sqrt(q)
+
+    # the signed root is nearly linear in c (exactly, for a quadratic log-likelihood): two
+    # regula-falsi steps on the bracketing sweep points (continuation from the inner one)
+    rq = math.sqrt(q)
+    fa, fb = math.sqrt(max(la, 0.0)) - rq, math.sqrt(lb) - rq if math.isfinite(lb) else 1.0
+    for _ in range(2):
+        if not fa < 0 < fb:
+            break
+        cm = ca + (cb - ca) * (-fa) / (fb - fa)
+        fm = f(cm)
+        if fm < 0:
+            ca, fa = cm, fm
+        else:
+            cb, fb = cm, fm
+    if fa < 0 < fb:
+        return float(ca + (cb - ca) * (-fa) / (fb - fa)), False
+    return float(ca if abs(fa) < abs(fb) else cb), False
+
+
+def local_minima(obj: ReplayObjective, bounds: np.ndarray, x_start: np.ndarray,
+                 n_starts: int, rng: np.random.Generator, c: _Counted | None = None
+                 ) -> list[tuple[np.ndarray, float]]:
+    """Distinct local minima of the δ_sw RSS from x_start and ``n_starts`` Sobol' starts.
+
+    Sorted by RSS; two minima closer than 1e-3 of the box in every coordinate are one.
+    """
+    from scipy.stats import qmc
+
+    lo, hi = bounds[:, 0], bounds[:, 1]
+    starts = [np.asarray(x_start, dtype=float)]
+    if n_starts > 0:
+        m = max(0, math.ceil(math.log2(n_starts)))
+        Z = qmc.Sobol(3, scramble=True, rng=rng).random_base2(m)[:n_starts]
+        starts += list(lo + Z * (hi - lo))
+    found: list[tuple[np.ndarray, float]] = []
+    for i, x0 in enumerate(starts):
+        x, rss, ne = ml_refine(obj, x0, bounds, tol=1e-15 if i == 0 else 1e-13)
+        if c is not None:
+            c.n += ne
+        if all(np.any(np.abs(x - y) > 1e-3 * (hi - lo)) for y, _ in found):
+            found.append((x, rss))
+    return sorted(found, key=lambda t: t[1])
+
+
+def profile_intervals(obj: ReplayObjective, x_ml: np.ndarray, bounds: np.ndarray,
+                      level: float = 0.95, rss_min: float | None = None,
+                      quantities: tuple[str, ...] = tuple(QUANTITIES), *,
+                      n_starts: int = 8, rng: np.random.Generator | None = None,
+                      stop_lr: float | None = None, max_steps: int = 200,
+                      max_restarts: int = 4) -> tuple[dict[str, Interval], int, np.ndarray]:
+    """Profile-likelihood intervals of the δ_sw channel, aware of several modes.
+
+    The likelihood of (T_h, t_d) can have several local maxima (lag and delay trade off). The
+    confidence set {θ : LR(θ) ≤ χ²₁(level)}, LR = n log(RSS/RSS_min), then has one component
+    per mode inside it, and each contains a local minimum of the RSS. So: (1) find the distinct
+    local minima (least squares from ``x_ml`` and ``n_starts`` Sobol' points); (2) from every
+    minimum inside the set, walk the profile of each quantity to both sides with continuation
+    (steps of 0.8 Wald standard errors, until LR > ``stop_lr``, default q + 3, or the box);
+    (3) report the hull of the covered values (method "profile-multimodal" when more than one
+    mode contributed). A lower RSS found on the way moves the ML point and restarts; a walk that
+    crossed into another mode's basin (its last point inside the set descends to a minimum not
+    yet known) adds that minimum and restarts.
+
+    Returns (intervals, number of replay evaluations, the global ML point).
+    """
+    c = _Counted(obj)
+    n = obj.n_est
+    rng = rng if rng is not None else np.random.default_rng(0)
+    q = float(scipy.stats.chi2.ppf(level, 1))
+    stop = q + 3.0 if stop_lr is None else stop_lr
+    extra: list[np.ndarray] = []
+    x_ml = np.asarray(x_ml, dtype=float)
+    cache: dict[tuple[float, bytes, str, float], tuple[float | None, bool, list[np.ndarray]]] = {}
+    minima = local_minima(obj, bounds, x_ml, n_starts, rng, c)
+    for _attempt in range(max_restarts + 1):
+        for xe in extra:  # minima discovered by the previous pass
+            xr, rr, ne = ml_refine(obj, xe, bounds)
+            c.n += ne
+            minima.append((xr, rr))
+        extra = []
+        minima.sort(key=lambda t: t[1])
+        x_best, rss_min = minima[0]
+        inside = [(x, r) for x, r in minima if n * math.log(r / rss_min) <= q]
+        out: dict[str, Interval] = {}
+        try:
+            covs = []
+            for x, _ in inside:
+                cov, _, nw = wald_covariance(obj, x, bounds)
+                c.n += nw
+                covs.append(cov)
+            ends_in: list[np.ndarray] = []
+            for name in quantities:
+                a = np.array(QUANTITIES[name])
+                prof = _Profile(c, name, bounds)
+                lows, highs, lflags, hflags = [], [], [], []
+                for (x, _), cov in zip(inside, covs):
+                    var = float(a @ cov @ a)
+                    se = math.sqrt(var) if var > 0 else math.nan
+                    g = float(a @ x)
+                    for sign, ends, flags in ((-1.0, lows, lflags), (1.0, highs, hflags)):
+                        key = (rss_min, x.tobytes(), name, sign)
+                        if key not in cache:  # a restart re-walks only from new minima
+                            pts: list[np.ndarray] = []
+                            e, at_box = _sweep(prof, x, rss_min, n, q, se, sign, stop,
+                                               max_steps, pts)
+                            cache[key] = (e, at_box, pts)
+                            ends_in.extend(pts)
+                        e, at_box, _ = cache[key]
+                        ends.append(g if e is None else e)
+                        flags.append(at_box)
+                lo_i, hi_i = int(np.argmin(lows)), int(np.argmax(highs))
+                method = "profile" if len(inside) == 1 else "profile-multimodal"
+                out[name] = Interval(float(a @ x_best), float(lows[lo_i]), float(highs[hi_i]),
+                                     level, method, (bool(lflags[lo_i]), bool(hflags[hi_i])))
+            # did a walk cross into the basin of a minimum not yet known?
+            known = [x for x, _ in minima]
+            width = bounds[:, 1] - bounds[:, 0]
+            new_min: list[np.ndarray] = []
+            tried: list[np.ndarray] = []
+            for th in ends_in:
+                if any(np.all(np.abs(th - y) <= 1e-2 * width) for y in tried):
+                    continue
+                tried.append(th)
+                xr, rr, ne = ml_refine(obj, th, bounds, tol=1e-13, max_nfev=100)
+                c.n += ne
+                if (n * math.log(rr / rss_min) <= q
+                        and all(np.any(np.abs(xr - y) > 1e-3 * width) for y in known + new_min)):
+                    new_min.append(xr)
+            if not new_min or _attempt == max_restarts:
+                return out, c.n, x_best
+            extra = new_min
+        except _BetterOptimum as better:
+            extra = [better.theta]
+    raise ValueError("profile likelihood: the ML point kept moving; the likelihood is too "
+                     "flat or multimodal for intervals on this record")
 
 
 def whiteness(obj: ReplayObjective, x: np.ndarray, lags: int = 25, alpha: float = 0.01
