@@ -445,6 +445,7 @@ class _Core:
 
 
 _POOL: ThreadPoolExecutor | None = None
+_NO_ROWS = np.zeros(0, dtype=np.int64)
 
 
 def _thread_pool(workers: int) -> ThreadPoolExecutor:
@@ -897,9 +898,9 @@ class LaneFollowingVectorEnv(VectorEnv):
 
     def _info_dict(self, extra: dict[str, Any] | None = None) -> dict[str, Any]:
         block = self._core.INFO.T.copy()
-        info: dict[str, Any] = {}
-        for i, key in enumerate(INFO_KEYS):
-            info[key] = block[i] if key != "section" else block[i].astype(np.int8)
+        info: dict[str, Any] = dict(zip(INFO_KEYS, block))
+        info["section"] = block[-1].astype(np.int8)
+        for key in INFO_KEYS:
             info["_" + key] = self._all
         if extra:
             for key, val in extra.items():
@@ -967,14 +968,19 @@ class LaneFollowingVectorEnv(VectorEnv):
         a = a.reshape(n)
         done = self._prev_done
         live = ~done
-        if np.isnan(a[live]).any():
-            bad = np.flatnonzero(np.isnan(a) & live)
-            raise ValueError(f"action is NaN for sub-env(s) {bad[:10].tolist()}: actions must "
-                             f"be numbers in [-1, 1] (out-of-range values are clipped)")
+        any_done = bool(done.any())
+        nan = np.isnan(a)
+        if nan.any():
+            bad = np.flatnonzero(nan & live)
+            if bad.size:
+                raise ValueError(f"action is NaN for sub-env(s) {bad[:10].tolist()}: actions "
+                                 f"must be numbers in [-1, 1] (out-of-range values are clipped)")
+            a = np.where(live, a, 0.0)  # actions of resetting sub-envs are ignored
         core = self._core
-        np.multiply(np.clip(np.where(live, a, 0.0), -1.0, 1.0), self.settings.max_steering,
-                    out=core.ACT)
-        reset_rows = np.flatnonzero(done)
+        act = core.ACT
+        np.clip(a, -1.0, 1.0, out=act)
+        act *= self.settings.max_steering
+        reset_rows = np.flatnonzero(done) if any_done else _NO_ROWS
         if reset_rows.size:
             for b in reset_rows:
                 self._reset_one(int(b), None)
