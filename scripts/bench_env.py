@@ -155,6 +155,7 @@ def throughput(args: argparse.Namespace) -> dict[str, Any]:
 def rl_comparison(args: argparse.Namespace) -> dict[str, Any]:
     from fatigue_sim.drivers import (
         DriverParams,
+        FatigueLevelDriver,
         PIDLaneKeeper,
         PreviewFollowerDriver,
         PurePursuitDriver,
@@ -162,24 +163,35 @@ def rl_comparison(args: argparse.Namespace) -> dict[str, Any]:
         StanleyDriver,
     )
     from fatigue_sim.envs import LaneFollowingVectorEnv
+    from fatigue_sim.fatigue import typical_params
     from fatigue_sim.rollout import rollout
 
     rl = SB3PolicyDriver.load(args.rl_model)
     kw = dict(rl.env_kwargs)
     # the standard episode: from the start of the road, on the centreline (as simulate)
     kw.update(duration=args.duration, s0=0.0, init_offset=0.0, init_heading=0.0)
-    env = LaneFollowingVectorEnv(num_envs=args.episodes, **kw)
-    drivers = {
-        "RL (" + rl.algo + ")": rl,
-        "paper preview-follower (Tp 1.2, Th 0.10, td 0.20, no noise)":
-            PreviewFollowerDriver(DriverParams(1.2, 0.10, 0.20)),
-        "pure pursuit": PurePursuitDriver(),
-        "Stanley": StanleyDriver(),
-        "PID lane keeper": PIDLaneKeeper(),
-    }
+    kw.pop("reward", None)
+    rep = int(kw.get("action_repeat", 1))
+    env_rl = LaneFollowingVectorEnv(num_envs=args.episodes, **kw)
+    env_100 = LaneFollowingVectorEnv(num_envs=args.episodes, **{**kw, "action_repeat": 1})
+    p0 = typical_params("none")
+    pf = DriverParams(p0.Tp, p0.Th, p0.td)  # the level-"none" mean driver without noise
+    runs = [
+        (f"RL ({rl.algo}, {100 // rep} Hz decisions)", rl, env_rl),
+        (f"paper preview-follower, 100 Hz (Tp {pf.Tp:.2f}, Th {pf.Th:.2f}, td {pf.td:.2f}, "
+         "no noise)", PreviewFollowerDriver(pf), env_100),
+        (f"paper preview-follower, {100 // rep} Hz decisions", PreviewFollowerDriver(pf), env_rl),
+        ("fatigue level none (sampled, with noise), 100 Hz", FatigueLevelDriver("none"),
+         env_100),
+        ("fatigue level moderate (sampled, with noise), 100 Hz",
+         FatigueLevelDriver("moderate"), env_100),
+        ("pure pursuit, 100 Hz", PurePursuitDriver(), env_100),
+        ("Stanley, 100 Hz", StanleyDriver(), env_100),
+        ("PID lane keeper, 100 Hz", PIDLaneKeeper(), env_100),
+    ]
     res: dict[str, Any] = {"env_kwargs": {k: repr(v) for k, v in kw.items()},
-                           "episodes": args.episodes}
-    for name, drv in drivers.items():
+                           "episodes": args.episodes, "seed": args.seed}
+    for name, drv, env in runs:
         t0 = time.perf_counter()
         tr = rollout(env, drv, seed=args.seed)
         valid = tr.extras["valid"]
@@ -213,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
         results["rl"] = rl_comparison(args)
         for name, r in results["rl"].items():
             if isinstance(r, dict) and "rms_y_median_m" in r:
-                print(f"{name:62s} RMS y median {100 * r['rms_y_median_m']:6.2f} cm, mean "
+                print(f"{name:70s} RMS y median {100 * r['rms_y_median_m']:6.2f} cm, mean "
                       f"{100 * r['rms_y_mean_m']:6.2f} cm, max {100 * r['rms_y_max_m']:6.2f} cm, "
                       f"left the road {r['left_road']}/{args.episodes}")
     else:
