@@ -9,7 +9,7 @@ The default run (the one in the README): PPO, 8 envs, decisions at action_repeat
 steering), random paper roads (16 seeds) and the default car at the road's speed profile,
 60-s episodes starting anywhere in the first 1800 m, the env's reward with offset_weight 5::
 
-    python scripts/train_rl_driver.py --out models/ppo_lane --timesteps 1500000
+    python scripts/train_rl_driver.py --out models/ppo_lane --timesteps 2000000
     python scripts/bench_env.py --rl-model models/ppo_lane      # RL vs the paper's driver
 """
 
@@ -47,7 +47,7 @@ def env_kwargs_from(args: argparse.Namespace) -> dict[str, Any]:
     return kw
 
 
-def train(out: str | Path, *, algo: str = "PPO", timesteps: int = 1_500_000, n_envs: int = 8,
+def train(out: str | Path, *, algo: str = "PPO", timesteps: int = 2_000_000, n_envs: int = 8,
           seed: int = 0, env_kwargs: dict[str, Any] | None = None,
           algo_kwargs: dict[str, Any] | None = None, eval_episodes: int = 8,
           verbose: int = 0) -> dict[str, Any]:
@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", required=True, help="output path (without or with .zip)")
     p.add_argument("--algo", choices=("PPO", "SAC"), default="PPO")
-    p.add_argument("--timesteps", type=int, default=1_500_000, help="decisions to train on")
+    p.add_argument("--timesteps", type=int, default=2_000_000, help="decisions to train on")
     p.add_argument("--n-envs", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--road", default="paper")
