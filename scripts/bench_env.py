@@ -171,6 +171,8 @@ def rl_comparison(args: argparse.Namespace) -> dict[str, Any]:
     # the standard episode: from the start of the road, on the centreline (as simulate)
     kw.update(duration=args.duration, s0=0.0, init_offset=0.0, init_heading=0.0)
     kw.pop("reward", None)
+    if kw.get("road_seed") is None and not args.training_roads:
+        kw["n_road_seeds"] = None  # roads the policy has not seen (2^31 preset seeds)
     rep = int(kw.get("action_repeat", 1))
     env_rl = LaneFollowingVectorEnv(num_envs=args.episodes, **kw)
     env_100 = LaneFollowingVectorEnv(num_envs=args.episodes, **{**kw, "action_repeat": 1})
@@ -215,6 +217,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rl-model", help="compare this SB3 model (train_rl_driver.py) with the "
                                       "paper's driver; skips the throughput part")
     p.add_argument("--episodes", type=int, default=32)
+    p.add_argument("--training-roads", action="store_true",
+                   help="evaluate on the training roads (default: unseen preset seeds)")
     p.add_argument("--duration", type=float, default=60.0)
     p.add_argument("--seed", type=int, default=1000)
     p.add_argument("--json", help="write the results to this JSON file")
