@@ -291,24 +291,26 @@ class _SpeedCache:
     """u(t_k), k = 0..n_phys, per (road, s0) for the road's default profile."""
 
     def __init__(self, size: int = 64) -> None:
-        self._d: OrderedDict[Any, np.ndarray] = OrderedDict()
+        self._d: OrderedDict[Any, tuple[Road, np.ndarray, float]] = OrderedDict()
         self._size = size
 
-    def profile(self, road: Road, s0: float, n: int, dt: float) -> np.ndarray:
+    def profile(self, road: Road, s0: float, n: int, dt: float) -> tuple[np.ndarray, float]:
+        """u(t_k) and its maximum."""
         key = (id(road), s0, n, dt)
         hit = self._d.get(key)
         if hit is not None and hit[0] is road:
             self._d.move_to_end(key)
-            return hit[1]
+            return hit[1], hit[2]
         u = road.speed_schedule(n * dt, dt, s0).u
         if len(u) != n + 1:  # round(n*dt/dt) == n always in practice; keep the length exact
             u = np.concatenate((u, np.full(max(n + 1 - len(u), 0), u[-1])))[: n + 1]
         u = np.ascontiguousarray(u, dtype=np.float64)
         u.setflags(write=False)
-        self._d[key] = (road, u)
+        umax = float(u.max())
+        self._d[key] = (road, u, umax)
         while len(self._d) > self._size:
             self._d.popitem(last=False)
-        return u
+        return u, umax
 
 
 class _RoadPool:
@@ -378,30 +380,33 @@ class _Core:
         self.TRUNC = np.zeros(n, dtype=np.bool_)
         self.ACT = np.zeros(n)
         self.scenarios: list[Scenario | None] = [None] * n
+        self._bounds: dict[int, list[int]] = {}
 
     def set_scenario(self, b: int, sc: Scenario) -> None:
         st = self.set
         road, veh = sc.road, sc.vehicle
         n_phys, dt = st.n_phys, st.dt
         if sc.speed is None:
-            U = self.speed_cache.profile(road, sc.s0, n_phys, dt)
+            U, umax = self.speed_cache.profile(road, sc.s0, n_phys, dt)
         elif isinstance(sc.speed, np.ndarray):
             arr = sc.speed
             U = arr[: n_phys + 1] if arr.size >= n_phys + 1 else np.concatenate(
                 (arr, np.full(n_phys + 1 - arr.size, arr[-1])))
+            umax = float(U.max())
         else:
-            U = np.full(n_phys + 1, float(sc.speed))
-        if float(U.max()) > st.max_speed:
+            U = umax = float(sc.speed)
+        if umax > st.max_speed:
             raise ValueError(f"speed must be <= max_speed = {st.max_speed:g} m/s, "
-                             f"got {float(U.max()):g}")
-        veh.check_speed(float(U.max()))
+                             f"got {umax:g}")
+        veh.check_speed(umax)
+        u0 = U if isinstance(U, float) else float(U[0])
         if not 0.0 <= sc.s0 < road.length:
             raise ValueError(f"s0 must be in [0, {road.length:g}) m (the road's length), "
                              f"got {sc.s0:g}")
-        need = sc.s0 + float(U[0]) * st.preview.horizon
+        need = sc.s0 + u0 * st.preview.horizon
         if need >= road.length:
             raise ValueError(f"road too short to start: the preview from s0 = {sc.s0:g} m at "
-                             f"{float(U[0]):g} m/s reaches {need:.1f} m, road has "
+                             f"{u0:g} m/s reaches {need:.1f} m, road has "
                              f"{road.length:.1f} m")
         if len(self.pool) > max(64, 2 * self.n):  # drop roads no row uses any more
             self.scenarios[b] = None
@@ -414,7 +419,8 @@ class _Core:
         off, nk, ds, length = self.pool.add(road)
         self.RI[b] = (off, nk)
         self.RF[b] = (ds, length)
-        self.VP[b] = veh.packed()
+        if self.scenarios[b] is None or self.scenarios[b].vehicle is not veh:
+            self.VP[b] = veh.packed()
         self.U[b] = U
         self.INIT[b] = (sc.s0, sc.y0, sc.heading0)
         self.scenarios[b] = sc
@@ -425,13 +431,16 @@ class _Core:
                      self.INFO)
 
     def step(self, live: np.ndarray, threads: int) -> None:
-        """Step the live rows; ``threads`` > 1 splits the rows into chunks run in threads (the
-        kernel releases the GIL; a busy machine then just serialises them)."""
+        """Step the live rows; ``threads`` > 1 splits the rows into equal chunks run in threads
+        (the kernel releases the GIL; a busy machine then just serialises them)."""
         args = self.args()
         if threads <= 1:
             S.step_range(0, self.n, live, *args)
             return
-        bounds = [int(x) for x in np.linspace(0, self.n, threads + 1)]
+        bounds = self._bounds.get(threads)
+        if bounds is None:
+            bounds = self._bounds[threads] = [int(x) for x in
+                                              np.linspace(0, self.n, threads + 1)]
         pool = _thread_pool(threads - 1)
         futs = [pool.submit(S.step_range, lo, hi, live, *args)
                 for lo, hi in itertools.pairwise(bounds[1:])]
@@ -484,10 +493,14 @@ class _ScenarioSpec:
         self.half_width = half_width
         self.max_speed = max_speed
         # validate the static parts now (fail at construction, not at the first reset)
-        self.resolve(np.full(N_DRAWS, 0.5), None)
+        if isinstance(speed, int | float) and not isinstance(speed, bool):
+            self.speed = resolve_speed(speed, 0.5, max_speed)
+        self.resolve(np.full(N_DRAWS, 0.5), {"y0": 0.0})
 
     def resolve(self, z: np.ndarray, options: dict[str, Any] | None) -> Scenario:
-        opt = dict(options or {})
+        if not options:
+            return self._resolve_default(z)
+        opt = dict(options)
         unknown = set(opt) - set(OPTION_KEYS)
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; valid options are "
@@ -510,6 +523,21 @@ class _ScenarioSpec:
                           hi_open=True, unit="rad")
         return Scenario(road=road, vehicle=vehicle, speed=speed, s0=s0, y0=y0, heading0=h0,
                         road_seed=used_seed)
+
+    def _resolve_default(self, z: np.ndarray) -> Scenario:
+        """resolve() without options (autoresets): the checks of the static parts were done
+        at construction; y0 and heading0 are inside their ranges by construction."""
+        road, used_seed = resolve_road(self.road, self.road_seed, z[0], z[1], self.n_road_seeds)
+        vehicle = resolve_vehicle(self.vehicle, z[2])
+        speed = self.speed
+        if speed is not None and not isinstance(speed, int | float | np.ndarray):
+            speed = resolve_speed(speed, z[3], self.max_speed)
+        s0 = self.s0
+        if isinstance(s0, tuple):
+            s0 = s0[0] + z[6] * (s0[1] - s0[0])
+        return Scenario(road=road, vehicle=vehicle, speed=speed, s0=s0,
+                        y0=self.init_offset * (2.0 * z[4] - 1.0),
+                        heading0=self.init_heading * (2.0 * z[5] - 1.0), road_seed=used_seed)
 
 
 def _settings_and_spec(kw: dict[str, Any]) -> tuple[EnvSettings, _ScenarioSpec]:
