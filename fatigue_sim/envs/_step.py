@@ -81,7 +81,7 @@ def preview_row(RX, RY, RTX, RTY, off, n, ds, s, u, dtau, M, cx, cy, tx, ty, out
     frame's origin is the centreline point at s), inside the observation bound u_max·τ + 1 m.
 
     Bit for bit ``_kernels.preview_point(..., s, u, j * dtau, cx, cy, tx, ty)`` (tested in
-    ``tests/test_env_kernels.py``): the same arithmetic as ``road_eval`` (cubic Hermite on the
+    ``tests/test_env_vector.py``): the same arithmetic as ``road_eval`` (cubic Hermite on the
     knot table, straight extension beyond the ends), written without early returns so that the
     loop over preview points pipelines (≈ 3.5× faster than calling ``preview_point`` per point,
     which dominated the vector env's step).
@@ -96,6 +96,24 @@ def preview_row(RX, RY, RTX, RTY, off, n, ds, s, u, dtau, M, cx, cy, tx, ty, out
     txb = RTX[off]
     tyb = RTY[off]
     send = (n - 1) * ds
+    if s > 0.0 and (s + u * (M * dtau)) / ds < n - 1:
+        # every point inside the table (sp grows with jj): the same arithmetic, no branches
+        for jj in range(M + 1):
+            sp = s + u * (jj * dtau)
+            q = sp / ds
+            i = int(q)
+            t = q - i
+            t2 = t * t
+            omt = 1.0 - t
+            h00 = (1.0 + 2.0 * t) * omt * omt
+            h10 = t * omt * omt
+            h01 = t2 * (3.0 - 2.0 * t)
+            h11 = t2 * (t - 1.0)
+            j = off + i
+            x = h00 * RX[j] + h10 * ds * RTX[j] + h01 * RX[j + 1] + h11 * ds * RTX[j + 1]
+            y = h00 * RY[j] + h10 * ds * RTY[j] + h01 * RY[j + 1] + h11 * ds * RTY[j + 1]
+            out[b, o0 + jj] = (y - cy) * tx - (x - cx) * ty
+        return
     for jj in range(M + 1):
         sp = s + u * (jj * dtau)
         q = sp / ds
