@@ -94,7 +94,7 @@ def test_identical_bytes_for_one_or_two_workers_and_dask(quick_ref, tmp_path):
 
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster:
+                                  dashboard_address=":0") as cluster:
         res = D.generate(QUICK, tmp_path / "dask", executor="dask",
                          scheduler=cluster.scheduler_address, progress=False)
         assert res.executor.startswith("dask cluster")
