@@ -259,3 +259,12 @@ def test_ask_tell_states_reproduce_minimize():
             st.tell(f)
         r = minimize(_rosen, bounds, ident, rng=np.random.default_rng(np.random.SeedSequence(9)))
         assert r.fun == best and r.nfev == ident.default_budget()
+
+
+def test_noise_free_truth_gives_finite_diagnostics(road):
+    clean = simulate(road, CAR, DriverParams(1.35, 0.15, 0.30, 0.0), duration=20.0)
+    obj = ReplayObjective(clean, vehicle=CAR)
+    from fatigue_sim.identification.uncertainty import whiteness
+
+    w = whiteness(obj, np.array([1.35, 0.15, 0.30]))
+    assert w["white"] and w["ljung_box_Q"] == 0.0 and all(np.isfinite(w["acf"]))

@@ -485,6 +485,10 @@ def whiteness(obj: ReplayObjective, x: np.ndarray, lags: int = 25, alpha: float 
             num[k] += float(np.sum(r[k:][both] * r[: r.size - k][both]))
             cnt[k] += float(both.sum())
     n = int(cnt[0])
+    if not num[0] > 0:  # an exactly zero residual (noise-free data at the truth)
+        return {"lags": list(range(1, lags + 1)), "acf": [0.0] * lags, "bound": 0.0,
+                "ljung_box_Q": 0.0, "p_value": 1.0, "alpha": alpha, "white": True, "n": n,
+                "note": "the residual is exactly zero"}
     acf = np.where(cnt > 0, num / np.maximum(cnt, 1), 0.0) / (num[0] / max(cnt[0], 1))
     ks = np.arange(1, lags + 1)
     Q = float(n * (n + 2) * np.sum(acf[1:] ** 2 / np.maximum(n - ks, 1)))
