@@ -431,20 +431,21 @@ class _Core:
                      self.INFO)
 
     def step(self, live: np.ndarray, threads: int) -> None:
-        """Step the live rows; ``threads`` > 1 splits the rows into equal chunks run in threads
-        (the kernel releases the GIL; a busy machine then just serialises them)."""
+        """Step the live rows in ``threads`` chunks (the calling thread runs the first; the
+        kernel releases the GIL, so on a busy machine the chunks just run one after the
+        other)."""
         args = self.args()
-        if threads <= 1:
-            S.step_range(0, self.n, live, *args)
+        if threads <= 1 or not _concurrent_kernels_ok():
+            _run_block(0, self.n, live, args)
             return
         bounds = self._bounds.get(threads)
         if bounds is None:
             bounds = self._bounds[threads] = [int(x) for x in
                                               np.linspace(0, self.n, threads + 1)]
         pool = _thread_pool(threads - 1)
-        futs = [pool.submit(S.step_range, lo, hi, live, *args)
+        futs = [pool.submit(_run_block, lo, hi, live, args)
                 for lo, hi in itertools.pairwise(bounds[1:])]
-        S.step_range(0, bounds[1], live, *args)
+        _run_block(0, bounds[1], live, args)
         for f in futs:
             f.result()
 
@@ -455,6 +456,25 @@ class _Core:
 
 _POOL: ThreadPoolExecutor | None = None
 _NO_ROWS = np.zeros(0, dtype=np.int64)
+
+
+def _run_block(lo: int, hi: int, live: np.ndarray, args: tuple[Any, ...]) -> None:
+    """Rows lo..hi-1 through the parallel-compiled kernel with one numba thread (restored)."""
+    prev = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        S.step_block(lo, hi, live, *args)
+    finally:
+        numba.set_num_threads(prev)
+
+
+def _concurrent_kernels_ok() -> bool:
+    """Numba parallel kernels may run concurrently from several threads unless numba uses
+    its workqueue threading layer (not thread-safe); unknown before the first launch."""
+    try:
+        return numba.threading_layer() != "workqueue"
+    except ValueError:  # no parallel kernel has run yet
+        return False
 
 
 def _thread_pool(workers: int) -> ThreadPoolExecutor:
