@@ -27,6 +27,10 @@ import numpy as np
 from numba import njit, prange
 
 _JIT = {"cache": True, "nogil": True}
+# Serial helpers are inlined into their callers at numba-IR level: a call between compiled
+# functions passes every array as its exploded fields and blocks LLVM's scheduling across it;
+# inlining made closed_loop_kernel 1.7x faster with bit-identical results (no fastmath).
+_INLINE = {**_JIT, "inline": "always"}
 
 # Packed-parameter layouts (column indices).
 VEH_M, VEH_IZ, VEH_A, VEH_B, VEH_K1, VEH_K2, VEH_I = range(7)
@@ -57,10 +61,10 @@ def tf_coefficients_py(m, Iz, a, b, k1, k2, i, u):
     return G, T1, T2, Ty1, Ty2
 
 
-tf_coefficients = njit(**_JIT)(tf_coefficients_py)
+tf_coefficients = njit(**_INLINE)(tf_coefficients_py)
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def tf_coefficients_packed(p, u):
     return tf_coefficients(p[VEH_M], p[VEH_IZ], p[VEH_A], p[VEH_B], p[VEH_K1], p[VEH_K2],
                            p[VEH_I], u)
@@ -69,7 +73,7 @@ def tf_coefficients_packed(p, u):
 # --------------------------------------------------------------------------------------------
 # road
 # --------------------------------------------------------------------------------------------
-@njit(**_JIT)
+@njit(**_INLINE)
 def hermite_xy(RX, RY, RTX, RTY, j, t, ds):
     """Cubic Hermite position between knots j and j+1 at fraction t (the one formula)."""
     t2 = t * t
@@ -83,7 +87,7 @@ def hermite_xy(RX, RY, RTX, RTY, j, t, ds):
     return x, y
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def road_eval(RX, RY, RTX, RTY, off, n, ds, s):
     """Position (x, y) and tangent (dx/ds, dy/ds) of the centreline at station s."""
     if s <= 0.0:
@@ -106,7 +110,7 @@ def road_eval(RX, RY, RTX, RTY, off, n, ds, s):
     return x, y, tx, ty
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def road_curvature(RK, off, n, ds, s):
     """Curvature at station s (linear between knots, constant outside)."""
     if s <= 0.0:
@@ -119,7 +123,7 @@ def road_curvature(RK, off, n, ds, s):
     return (1.0 - t) * RK[off + i] + t * RK[off + i + 1]
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def road_frame(RX, RY, RTX, RTY, off, n, ds, s):
     """Centreline point and unit tangent at s: the sensing frame of DESIGN.md §3.3."""
     cx, cy, tx, ty = road_eval(RX, RY, RTX, RTY, off, n, ds, s)
@@ -127,7 +131,7 @@ def road_frame(RX, RY, RTX, RTY, off, n, ds, s):
     return cx, cy, tx * inv, ty * inv
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def project(RX, RY, RTX, RTY, RK, off, n, ds, x, y, s):
     """Nearest centreline point to (x, y) by Newton's method from the guess s.
 
@@ -150,14 +154,14 @@ def project(RX, RY, RTX, RTY, RK, off, n, ds, x, y, s):
     return s, lat, tx, ty, cx, cy
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def preview_point(RX, RY, RTX, RTY, off, n, ds, s, u, tau, cx, cy, tx, ty):
     """Lateral coordinate, in the frame (cx, cy, tx, ty), of the centreline point at s + u*tau."""
     px, py, _, _ = road_eval(RX, RY, RTX, RTY, off, n, ds, s + u * tau)
     return (py - cy) * tx - (px - cx) * ty
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def catmull_rom(p0, p1, p2, p3, t):
     """Uniform Catmull-Rom (C1) interpolation between p1 (t = 0) and p2 (t = 1)."""
     return 0.5 * (2.0 * p1 + (p2 - p0) * t
@@ -165,7 +169,7 @@ def catmull_rom(p0, p1, p2, p3, t):
                   + (3.0 * (p1 - p2) + p3 - p0) * t * t * t)
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def preview_fp(RX, RY, RTX, RTY, off, n, ds, s, u, Tp, dtau, cx, cy, tx, ty):
     """f_p: the preview profile at tau = Tp by Catmull-Rom over the grid tau_j = j * dtau."""
     q = Tp / dtau
@@ -178,7 +182,7 @@ def preview_fp(RX, RY, RTX, RTY, off, n, ds, s, u, Tp, dtau, cx, cy, tx, ty):
     return catmull_rom(p0, p1, p2, p3, t)
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def profile_fp(P, Tp, dtau):
     """f_p from a precomputed preview profile P[j] = P(j * dtau) (same arithmetic as preview_fp)."""
     q = Tp / dtau
@@ -208,7 +212,7 @@ def preview_profile_many(RX, RY, RTX, RTY, off, n, ds, s, u, dtau, M, out):
 # --------------------------------------------------------------------------------------------
 # vehicle: linear 2-DOF single track, exact discretisation of (v, r) for a held input
 # --------------------------------------------------------------------------------------------
-@njit(**_JIT)
+@njit(**_INLINE)
 def vehicle_A(p, u):
     m = p[VEH_M]
     Iz = p[VEH_IZ]
@@ -226,7 +230,7 @@ def vehicle_A(p, u):
     return a11, a12, a21, a22, b1, b2
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def lateral_accel(p, v, r, dsw, u):
     """a_y = v' + u r of the 2-DOF model for state (v, r), steering-wheel angle dsw, speed u."""
     m = p[VEH_M]
@@ -237,7 +241,7 @@ def lateral_accel(p, v, r, dsw, u):
     return ((k1 + k2) * v / u + (a * k1 - b * k2) * r / u - k1 * dsw / p[VEH_I]) / m
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def expm_phi1_2x2(a11, a12, a21, a22, h):
     """exp(A h) and phi1(A h) = sum (A h)^k / (k+1)! for a 2x2 A, by scaled Taylor series."""
     m11 = a11 * h
@@ -307,7 +311,7 @@ def expm_phi1_2x2(a11, a12, a21, a22, h):
     return e11, e12, e21, e22, f11, f12, f21, f22
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def half_step_map(p, um, dt):
     """Exact half-step (dt/2) map of (v, r) at speed um: x' = E x + G dsw. Returns (E, G) flat."""
     a11, a12, a21, a22, b1, b2 = vehicle_A(p, um)
@@ -318,7 +322,7 @@ def half_step_map(p, um, dt):
     return e11, e12, e21, e22, g1, g2
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def vehicle_advance(E, X, Y, psi, cpsi, spsi, v, r, dsw, u0, u1, dt):
     """Advance the vehicle by dt with dsw held; E = half_step_map(p, (u0+u1)/2, dt).
 
@@ -409,7 +413,7 @@ def open_loop_kernel(P, DSW, U, X0, dt, OX, OY, OPSI, OV, OR, OAY):
 # --------------------------------------------------------------------------------------------
 # driver: the paper's neural preview-follower (eq. 3, 4) and the eq. 2 correction form
 # --------------------------------------------------------------------------------------------
-@njit(**_JIT)
+@njit(**_INLINE)
 def driver_gains(Tp, Th, td, G, T1, Ty1):
     """(K0, w4 = K0 - Tp^2/2, output gain 1/(K0 G_ay)) of the neural preview-follower."""
     Tq1 = Th + td + T1 - Ty1
@@ -419,7 +423,7 @@ def driver_gains(Tp, Th, td, G, T1, Ty1):
     return K0, K0 - 0.5 * Tp * Tp, 1.0 / (K0 * G)
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def driver_vehicle_coeffs(dp, pv, u):
     """(G_ay, T1, Ty1) of the driver's internal model pv at max(u, u_min)."""
     ud = u if u > dp[DRV_UMIN] else dp[DRV_UMIN]
@@ -427,14 +431,14 @@ def driver_vehicle_coeffs(dp, pv, u):
     return G, T1, Ty1
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def neural_command(Tp, Th, td, G, T1, Ty1, fp, y, ydot, yddot):
     """Eq. 3: c = (f_p − y − T_p ẏ + (K0 − T_p²/2) ÿ) / (K0 G_ay) [rad, steering wheel]."""
     _K0, w4, gain = driver_gains(Tp, Th, td, G, T1, Ty1)
     return (fp - y - Tp * ydot + w4 * yddot) * gain
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def correction_command(Tp, Th, td, blend, G, T1, Ty1, fp, y, ydot, ystar_prev, dt):
     """Eq. 2: c = (ÿ* + T_c dÿ*/dt) / G_ay with a backward difference; returns (c, ÿ*).
 
@@ -447,7 +451,7 @@ def correction_command(Tp, Th, td, blend, G, T1, Ty1, fp, y, ydot, ystar_prev, d
     return (ystar + Tc * (ystar - ystar_prev) / dt) / G, ystar
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def driver_command(dp, pv, fp, y, ydot, yddot, u, ystar_prev, dt):
     """Step 2 of DESIGN.md §3.3: command c_k [rad, steering wheel].
 
@@ -462,7 +466,7 @@ def driver_command(dp, pv, fp, y, ydot, yddot, u, ystar_prev, dt):
                               fp, y, ydot, ystar_prev, dt)
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def delayed_command(hist, k, d):
     """Step 3: c(t_k - t_d) by Catmull-Rom over the history (c_j = 0 for j < 0); d = td/dt >= 2."""
     q = k - d
