@@ -5,9 +5,7 @@ The physics is not reimplemented here: every kernel calls the functions of
 ``half_step_map``, ``vehicle_advance``; compiled inline, see
 :mod:`fatigue_sim.drivers._kernel_tools`) in exactly the
 order of ``closed_loop_kernel`` (DESIGN.md §3.3), with the agent's action in place of the driver
-model. The one exception is :func:`preview_row`, the preview profile: the arithmetic of
-``_kernels.preview_point`` / ``road_eval`` written as one loop over the grid points, which runs
-≈ 3.5× faster and is tested bit for bit against ``preview_point``.
+model; the preview profile is ``_kernels.preview_row``.
 Roads are concatenated into one set of knot arrays ``RX, RY, RTX, RTY, RK, RS`` (x, y, unit
 tangent, curvature, section code), passed as separate contiguous arrays: slicing rows of a 2-D
 table inside the loops costs reference counting on every call.
@@ -26,10 +24,10 @@ from numba import njit, prange
 
 from .. import _kernels
 from ..drivers import _kernel_tools
-from ..drivers._kernel_tools import drop_stale_cache, inlined
+from ..drivers._kernel_tools import drop_stale_cache
 
 drop_stale_cache(__file__, _kernels.__file__, _kernel_tools.__file__)
-K = inlined(_kernels)
+K = _kernels  # its serial helpers are compiled inline="always"
 
 _JIT = {"cache": True, "nogil": True}
 _INLINE = {"nogil": True, "inline": "always"}
@@ -73,74 +71,7 @@ def _sense(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST):
     ST[b, S_YDD] = K.lateral_accel(VP[b], v, ST[b, S_R], ST[b, S_DSW], u)
 
 
-@njit(**_INLINE)
-def preview_row(RX, RY, RTX, RTY, off, n, ds, s, u, dtau, M, cx, cy, tx, ty, out, b, o0):
-    """out[b, o0 + j] = P(j·dtau), j = 0..M.
-
-    No clipping is needed: |P(τ)| is at most the arc length u·τ to the preview point (the
-    frame's origin is the centreline point at s), inside the observation bound u_max·τ + 1 m.
-
-    Bit for bit ``_kernels.preview_point(..., s, u, j * dtau, cx, cy, tx, ty)`` (tested in
-    ``tests/test_env_vector.py``): the same arithmetic as ``road_eval`` (cubic Hermite on the
-    knot table, straight extension beyond the ends), written without early returns so that the
-    loop over preview points pipelines (≈ 3.5× faster than calling ``preview_point`` per point,
-    which dominated the vector env's step).
-    """
-    last = off + n - 1
-    xe = RX[last]
-    ye = RY[last]
-    txe = RTX[last]
-    tye = RTY[last]
-    xb = RX[off]
-    yb = RY[off]
-    txb = RTX[off]
-    tyb = RTY[off]
-    send = (n - 1) * ds
-    if s > 0.0 and (s + u * (M * dtau)) / ds < n - 1:
-        # every point inside the table (sp grows with jj): the same arithmetic, no branches
-        for jj in range(M + 1):
-            sp = s + u * (jj * dtau)
-            q = sp / ds
-            i = int(q)
-            t = q - i
-            t2 = t * t
-            omt = 1.0 - t
-            h00 = (1.0 + 2.0 * t) * omt * omt
-            h10 = t * omt * omt
-            h01 = t2 * (3.0 - 2.0 * t)
-            h11 = t2 * (t - 1.0)
-            j = off + i
-            x = h00 * RX[j] + h10 * ds * RTX[j] + h01 * RX[j + 1] + h11 * ds * RTX[j + 1]
-            y = h00 * RY[j] + h10 * ds * RTY[j] + h01 * RY[j + 1] + h11 * ds * RTY[j + 1]
-            out[b, o0 + jj] = (y - cy) * tx - (x - cx) * ty
-        return
-    for jj in range(M + 1):
-        sp = s + u * (jj * dtau)
-        q = sp / ds
-        i = int(q)
-        ic = i
-        if ic < 0:
-            ic = 0
-        elif ic > n - 2:
-            ic = n - 2
-        t = q - i
-        t2 = t * t
-        omt = 1.0 - t
-        h00 = (1.0 + 2.0 * t) * omt * omt
-        h10 = t * omt * omt
-        h01 = t2 * (3.0 - 2.0 * t)
-        h11 = t2 * (t - 1.0)
-        j = off + ic
-        x = h00 * RX[j] + h10 * ds * RTX[j] + h01 * RX[j + 1] + h11 * ds * RTX[j + 1]
-        y = h00 * RY[j] + h10 * ds * RTY[j] + h01 * RY[j + 1] + h11 * ds * RTY[j + 1]
-        if i >= n - 1:
-            e = sp - send
-            x = xe + e * txe
-            y = ye + e * tye
-        if sp <= 0.0:
-            x = xb + sp * txb
-            y = yb + sp * tyb
-        out[b, o0 + jj] = (y - cy) * tx - (x - cx) * ty
+preview_row = K.preview_row  # the one profile implementation, in fatigue_sim._kernels
 
 
 @njit(**_INLINE)
