@@ -22,6 +22,7 @@ No ``fastmath``: every call site must produce bit-identical numbers.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 from numba import njit, prange
@@ -39,6 +40,32 @@ DRV_TP, DRV_TH, DRV_TD, DRV_NOISE, DRV_FORM, DRV_BLEND, DRV_UMIN = range(7)
 N_DRV = 7
 FORM_NEURAL = 0
 FORM_CORRECTION = 1
+
+
+
+def drop_stale_cache(module_file: str, *dependencies: str) -> None:
+    """Delete numba cache files of ``module_file`` older than any of ``dependencies``.
+
+    Numba's on-disk cache does not track calls into other files, and the serial helpers here
+    are compiled inline into their callers: a module whose kernels call this one calls
+    ``drop_stale_cache(__file__, _kernels.__file__)`` at import so that it never runs machine
+    code built from an older ``_kernels.py``.
+    """
+    try:
+        here = Path(module_file)
+        newest = max(Path(d).stat().st_mtime for d in dependencies)
+        cache_dir = here.parent / "__pycache__"
+        if not cache_dir.is_dir():
+            return
+        for f in cache_dir.glob(here.stem + ".*.nb[ic]"):
+            try:
+                if f.stat().st_mtime < newest:
+                    f.unlink()
+            except OSError:
+                pass
+    except (OSError, ValueError):
+        pass
+
 
 PROJECTION_TOL = 1e-10  # m, |along-track residual| at which the nearest-point search stops
 MAX_NEWTON = 12

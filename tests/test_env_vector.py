@@ -138,7 +138,7 @@ def test_observation_preview_equals_preview_profile_of_the_state():
 def test_stale_numba_cache_is_dropped_when_kernels_change(tmp_path):
     import os
 
-    from fatigue_sim.drivers._kernel_tools import drop_stale_cache
+    from fatigue_sim._kernels import drop_stale_cache
 
     mod = tmp_path / "mod.py"
     dep = tmp_path / "dep.py"

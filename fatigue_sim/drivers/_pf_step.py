@@ -14,10 +14,8 @@ import math
 from numba import njit
 
 from .. import _kernels as K
-from . import _kernel_tools
 
-# numba's cache does not see edits of _kernels.py: drop this module's machine code if older
-_kernel_tools.drop_stale_cache(__file__, K.__file__, _kernel_tools.__file__)
+K.drop_stale_cache(__file__, K.__file__)
 
 _JIT = {"cache": True, "nogil": True}
 

@@ -3,7 +3,7 @@
 The physics is not reimplemented here: every kernel calls the functions of
 :mod:`fatigue_sim._kernels` (``road_frame``, ``project``, ``road_curvature``, ``lateral_accel``,
 ``half_step_map``, ``vehicle_advance``; compiled inline, see
-:mod:`fatigue_sim.drivers._kernel_tools`) in exactly the
+:func:`fatigue_sim._kernels.drop_stale_cache`) in exactly the
 order of ``closed_loop_kernel`` (DESIGN.md §3.3), with the agent's action in place of the driver
 model; the preview profile is ``_kernels.preview_row``.
 Roads are concatenated into one set of knot arrays ``RX, RY, RTX, RTY, RK, RS`` (x, y, unit
@@ -23,10 +23,8 @@ import math
 from numba import njit, prange
 
 from .. import _kernels
-from ..drivers import _kernel_tools
-from ..drivers._kernel_tools import drop_stale_cache
 
-drop_stale_cache(__file__, _kernels.__file__, _kernel_tools.__file__)
+_kernels.drop_stale_cache(__file__, _kernels.__file__)
 K = _kernels  # its serial helpers are compiled inline="always"
 
 _JIT = {"cache": True, "nogil": True}

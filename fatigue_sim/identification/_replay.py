@@ -24,6 +24,7 @@ from numba import njit, prange
 
 from .. import _kernels as K
 
+K.drop_stale_cache(__file__, K.__file__)
 _JIT = {"cache": True, "nogil": True}
 
 
