@@ -125,3 +125,31 @@ def test_oversteer_and_bad_parameters():
         integrate(VehicleParams(), np.array([0.0, np.inf]), 10.0, 0.01)
     with pytest.raises(ValueError, match="u"):
         VehicleParams().tf(0.2)
+
+
+def test_exact_step_matrices_against_scipy_expm():
+    """The closed-form 2x2 exponential (and its Taylor fallback) against scipy.linalg.expm."""
+    import scipy.linalg
+
+    from fatigue_sim import _kernels as K
+
+    over = VehicleParams(a=1.6, b=1.0, k1=-90000.0, k2=-60000.0, name="over")
+    worst = 0.0
+    for veh in (*vehicle_variants(), over):
+        p = veh.packed()
+        speeds = np.concatenate([np.linspace(1.0, 60.0, 40), over.critical_speed * np.array(
+            [0.9, 0.999, 0.99999])])
+        for u in speeds[speeds < veh.critical_speed]:
+            a11, a12, a21, a22, _, _ = K.vehicle_A(p, u)
+            A = np.array([[a11, a12], [a21, a22]])
+            for h in (0.005, 0.05):
+                M = np.zeros((4, 4))
+                M[:2, :2], M[:2, 2:] = A * h, np.eye(2) * h
+                ref = scipy.linalg.expm(M)
+                for fn in (K.expm_phi1_2x2, K.expm_phi1_taylor):
+                    r = np.array(fn(a11, a12, a21, a22, h))
+                    E, F = r[:4].reshape(2, 2), r[4:].reshape(2, 2)
+                    err = max(np.abs(E - ref[:2, :2]).max() / np.abs(ref[:2, :2]).max(),
+                              np.abs(F - ref[:2, 2:] / h).max() / np.abs(ref[:2, 2:] / h).max())
+                    worst = max(worst, err)
+    assert worst < 1e-12
