@@ -119,7 +119,7 @@ def road_eval(RX, RY, RTX, RTY, off, n, ds, s):
     """Position (x, y) and tangent (dx/ds, dy/ds) of the centreline at station s."""
     if s <= 0.0:
         return RX[off] + s * RTX[off], RY[off] + s * RTY[off], RTX[off], RTY[off]
-    q = s / ds
+    q = s * (1.0 / ds)  # as preview_row, which hoists the reciprocal out of its loop
     i = int(q)
     if i >= n - 1:
         j = off + n - 1
@@ -142,7 +142,7 @@ def road_curvature(RK, off, n, ds, s):
     """Curvature at station s (linear between knots, constant outside)."""
     if s <= 0.0:
         return RK[off]
-    q = s / ds
+    q = s * (1.0 / ds)
     i = int(q)
     if i >= n - 1:
         return RK[off + n - 1]
@@ -234,9 +234,10 @@ def preview_row(RX, RY, RTX, RTY, off, n, ds, s, u, dtau, M, cx, cy, tx, ty, out
     inside the knot table (the usual case) the loop has no branches, so it pipelines: about
     3.5x faster per point than the general path, which goes through ``road_eval``.
     """
-    if s > 0.0 and (s + u * (M * dtau)) / ds < n - 1:
+    inv = 1.0 / ds
+    if s > 0.0 and (s + u * (M * dtau)) * inv < n - 1:
         for jj in range(M + 1):
-            q = (s + u * (jj * dtau)) / ds
+            q = (s + u * (jj * dtau)) * inv
             i = int(q)
             x, y = hermite_xy(RX, RY, RTX, RTY, off + i, q - i, ds)
             out[b, o0 + jj] = (y - cy) * tx - (x - cx) * ty
