@@ -411,25 +411,51 @@ def half_step_map(p, um, dt):
 
 
 @njit(**_INLINE)
+def _cos_sin_small(x):
+    """(cos x, sin x) for |x| < 0.05 by their Taylor series (remainder < 3e-20)."""
+    x2 = x * x
+    c = 1.0 + x2 * (-0.5 + x2 * (1.0 / 24.0 + x2 * (-1.0 / 720.0 + x2 * (1.0 / 40320.0))))
+    s = x * (1.0 + x2 * (-1.0 / 6.0 + x2 * (1.0 / 120.0 + x2 * (-1.0 / 5040.0
+                                                                 + x2 * (1.0 / 362880.0)))))
+    return c, s
+
+
+@njit(**_INLINE)
 def vehicle_advance(E, X, Y, psi, cpsi, spsi, v, r, dsw, u0, u1, dt):
     """Advance the vehicle by dt with dsw held; E = half_step_map(p, (u0+u1)/2, dt).
 
     (v, r) are exact for the held input at the mid-step speed; psi, X, Y are integrated with
-    Simpson's rule on the exact mid-step and end states.
-    Returns (X, Y, psi, cos psi, sin psi, v, r).
+    Simpson's rule on the exact mid-step and end states. (cos psi, sin psi) are carried along
+    and rotated by each step's heading change, so they agree with cos(psi), sin(psi) to
+    rounding (~1e-14 after 1e5 steps). Returns (X, Y, psi, cos psi, sin psi, v, r).
     """
     e11, e12, e21, e22, g1, g2 = E
     vm = e11 * v + e12 * r + g1 * dsw
     rm = e21 * v + e22 * r + g2 * dsw
     v1 = e11 * vm + e12 * rm + g1 * dsw
     r1 = e21 * vm + e22 * rm + g2 * dsw
-    psim = psi + dt * (5.0 * r + 8.0 * rm - r1) / 24.0
-    psi1 = psi + dt * (r + 4.0 * rm + r1) / 6.0
+    dm = dt * (5.0 * r + 8.0 * rm - r1) / 24.0
+    d1 = dt * (r + 4.0 * rm + r1) / 6.0
+    psim = psi + dm
+    psi1 = psi + d1
     um = 0.5 * (u0 + u1)
-    cm = math.cos(psim)
-    sm = math.sin(psim)
-    c1 = math.cos(psi1)
-    s1 = math.sin(psi1)
+    if abs(d1) < 0.05 and abs(dm) < 0.05:
+        # rotate (cos psi, sin psi) by the step's small heading change instead of calling
+        # cos/sin four times; the series are exact to rounding for |d| < 0.05 rad
+        ca, sa = _cos_sin_small(dm)
+        cm = cpsi * ca - spsi * sa
+        sm = spsi * ca + cpsi * sa
+        ca, sa = _cos_sin_small(d1)
+        c1 = cpsi * ca - spsi * sa
+        s1 = spsi * ca + cpsi * sa
+        f = 1.5 - 0.5 * (c1 * c1 + s1 * s1)  # first-order renormalisation: no norm drift
+        c1 *= f
+        s1 *= f
+    else:
+        cm = math.cos(psim)
+        sm = math.sin(psim)
+        c1 = math.cos(psi1)
+        s1 = math.sin(psi1)
     xd0 = u0 * cpsi - v * spsi
     yd0 = u0 * spsi + v * cpsi
     xdm = um * cm - vm * sm

@@ -1,5 +1,7 @@
 """The 2-DOF car against python-control, scipy's ODE solver and the paper's formulas."""
 
+import math
+
 import control
 import numpy as np
 import pytest
@@ -153,3 +155,21 @@ def test_exact_step_matrices_against_scipy_expm():
                               np.abs(F - ref[:2, 2:] / h).max() / np.abs(ref[:2, 2:] / h).max())
                     worst = max(worst, err)
     assert worst < 1e-12
+
+
+def test_carried_heading_cosines_stay_exact():
+    """vehicle_advance rotates (cos psi, sin psi) by each step's heading change."""
+    from fatigue_sim import _kernels as K
+
+    p = VehicleParams().packed()
+    E = K.half_step_map(p, 20.0, 0.01)
+    X = Y = psi = v = r = 0.0
+    c, s = 1.0, 0.0
+    for k in range(100_000):
+        dsw = 0.3 * math.sin(2 * math.pi * 0.2 * k * 0.01) + (0.6 if (k // 20000) % 2 else 0.0)
+        X, Y, psi, c, s, v, r = K.vehicle_advance(E, X, Y, psi, c, s, v, r, dsw, 20.0, 20.0, 0.01)
+    assert abs(psi) > 10.0  # many turns
+    # psi's own running sum rounds by ~ulp(psi) per step (a 1e-12 random walk after 1e5 steps
+    # at |psi| ~ 60 rad); the carried cosines must agree with it to that level
+    assert abs(c - math.cos(psi)) < 1e-11 and abs(s - math.sin(psi)) < 1e-11
+    assert abs(c * c + s * s - 1.0) < 1e-13
