@@ -1,5 +1,6 @@
 import os
 
+import numba
 import pytest
 
 # Keep the T_p,min tables of the test run out of the user's cache, but share them between
@@ -13,3 +14,16 @@ def default_car():
     from fatigue_sim import VehicleParams
 
     return VehicleParams()
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _one_numba_thread_per_xdist_worker():
+    """Under pytest-xdist every worker already has a core: more numba threads oversubscribe them
+    (numba's spinning pool made some calls 100x slower on this 2-core machine)."""
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        yield
+        return
+    n = numba.get_num_threads()
+    numba.set_num_threads(1)
+    yield
+    numba.set_num_threads(n)

@@ -8,9 +8,7 @@ benchmark (≥ 50 trials) reports the coverage itself (target 90–98 %).
 """
 
 import math
-import os
 
-import numba
 import numpy as np
 import pytest
 
@@ -20,19 +18,6 @@ from fatigue_sim.identification import QUANTITIES, identify
 CAR = VehicleParams()
 TRUTH = DriverParams(1.35, 0.15, 0.30, math.radians(1.0))
 TRIALS = 12
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_numba_thread_per_xdist_worker():
-    """Under pytest-xdist every worker already has a core: numba threads would oversubscribe."""
-    if not os.environ.get("PYTEST_XDIST_WORKER"):
-        yield
-        return
-    n = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(n)
-
 
 
 @pytest.fixture(scope="module")

@@ -2,9 +2,7 @@
 
 import json
 import math
-import os
 
-import numba
 import numpy as np
 import pytest
 
@@ -27,19 +25,6 @@ CAR = VehicleParams()
 TRUTH = DriverParams(1.35, 0.15, 0.30, math.radians(1.0))
 METHODS = ("rcqga", "qga", "ga", "cmaes", "de", "lsq", "random")
 FAST = {"intervals": "none", "check_stability": False}
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_numba_thread_per_xdist_worker():
-    """Under pytest-xdist every worker already has a core: numba threads would oversubscribe."""
-    if not os.environ.get("PYTEST_XDIST_WORKER"):
-        yield
-        return
-    n = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(n)
-
 
 
 @pytest.fixture(scope="module")

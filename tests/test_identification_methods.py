@@ -9,9 +9,7 @@ tolfun = 0, 2 IPOP restarts), budget 20,000; DE ``tight=True`` (tol = 0, atol = 
 uniform random search with the same budget; with ``polish=True`` it must reach 0.5 %.
 """
 
-import os
 
-import numba
 import numpy as np
 import pytest
 
@@ -24,19 +22,6 @@ LEVELS = ("none", "slight", "moderate")
 KINDS = ("ml", "paper")
 TIGHT_BUDGET = {"lsq": None, "cmaes": 20_000, "de": 20_000}
 FAST = {"intervals": "none", "check_stability": False}
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_numba_thread_per_xdist_worker():
-    """Under pytest-xdist every worker already has a core: numba threads would oversubscribe."""
-    if not os.environ.get("PYTEST_XDIST_WORKER"):
-        yield
-        return
-    n = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(n)
-
 
 
 @pytest.fixture(scope="module")

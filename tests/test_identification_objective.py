@@ -2,10 +2,8 @@
 (numpy/scipy.signal for the replay, python-control for the vehicle channels), masks, pooling."""
 
 import math
-import os
 
 import control
-import numba
 import numpy as np
 import pytest
 import scipy.linalg
@@ -18,19 +16,6 @@ from fatigue_sim.preview import interpolate_profile
 
 CAR = VehicleParams()
 TRUTH = (1.35, 0.15, 0.30)
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_numba_thread_per_xdist_worker():
-    """Under pytest-xdist every worker already has a core: numba threads would oversubscribe."""
-    if not os.environ.get("PYTEST_XDIST_WORKER"):
-        yield
-        return
-    n = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(n)
-
 
 
 @pytest.fixture(scope="module")

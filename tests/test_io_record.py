@@ -3,9 +3,7 @@ and the ``fatigue-sim identify`` command."""
 
 import json
 import math
-import os
 
-import numba
 import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
@@ -19,19 +17,6 @@ from fatigue_sim.io import Record, read_record, write_trajectory
 
 CAR = VehicleParams()
 TRUTH = DriverParams(1.35, 0.15, 0.30, math.radians(1.0))
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_numba_thread_per_xdist_worker():
-    """Under pytest-xdist every worker already has a core: numba threads would oversubscribe."""
-    if not os.environ.get("PYTEST_XDIST_WORKER"):
-        yield
-        return
-    n = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(n)
-
 
 
 @pytest.fixture(scope="module")
