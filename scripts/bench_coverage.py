@@ -8,6 +8,8 @@ T_h + t_d is counted, with a Wilson 95 % interval for the coverage itself. Targe
 
     .venv/bin/python scripts/bench_coverage.py --trials 50            # profile likelihood
     .venv/bin/python scripts/bench_coverage.py --trials 50 --intervals wald
+    .venv/bin/python scripts/bench_coverage.py --trials 50 --intervals profile-calibrated \
+        --workers 2
 
 Writes ``<out>/coverage_<intervals>.json`` and prints a markdown table.
 """
@@ -17,9 +19,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import multiprocessing
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from fatigue_sim import DriverParams, Road, VehicleParams, simulate
@@ -36,12 +41,37 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return c - h, c + h
 
 
+def _one_thread() -> None:
+    numba.set_num_threads(1)
+
+
+def _trial(job: tuple) -> dict:
+    i, tr, car, args = job
+    r = identify(tr, vehicle=car, method=args.method, intervals=args.intervals,
+                 n_boot=args.n_boot, n_calibration=args.n_calibration, seed=i,
+                 check_stability=False)
+    return {"seed": i, "params": r.params, "combinations": r.combinations,
+            "sigma": r.sigma, "white": r.whiteness["white"],
+            "intervals": {k: [v.low, v.high, bool(any(v.at_bound))]
+                          for k, v in r.intervals.items()}}
+
+
+def _report(row: dict, total: int) -> None:
+    p = row["params"]
+    print(f"trial {row['seed'] + 1}/{total}: Tp {p['Tp']:.4f} Th {p['Th']:.4f} "
+          f"td {p['td']:.4f}", flush=True)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=50)
     ap.add_argument("--method", default="lsq")
-    ap.add_argument("--intervals", default="profile", choices=("profile", "wald", "bootstrap"))
+    ap.add_argument("--intervals", default="profile",
+                    choices=("profile", "profile-calibrated", "wald", "bootstrap"))
     ap.add_argument("--n-boot", type=int, default=100)
+    ap.add_argument("--n-calibration", type=int, default=49,
+                    help="replicates calibrating the cut-offs (profile-calibrated)")
+    ap.add_argument("--workers", type=int, default=1, help="processes, one numba thread each")
     ap.add_argument("--out", default="bench_output")
     args = ap.parse_args()
     if args.trials < 1:
@@ -55,16 +85,19 @@ def main() -> int:
     t0 = time.perf_counter()
     trajs = simulate(road, car, [TRUTH] * args.trials, duration=60.0,
                      seed=list(range(args.trials)))
-    rows = []
-    for i, tr in enumerate(trajs):
-        r = identify(tr, vehicle=car, method=args.method, intervals=args.intervals,
-                     n_boot=args.n_boot, seed=i, check_stability=False)
-        rows.append({"seed": i, "params": r.params, "combinations": r.combinations,
-                     "sigma": r.sigma, "white": r.whiteness["white"],
-                     "intervals": {k: [v.low, v.high, bool(any(v.at_bound))]
-                                   for k, v in r.intervals.items()}})
-        print(f"trial {i + 1}/{args.trials}: Tp {r.params['Tp']:.4f} Th {r.params['Th']:.4f} "
-              f"td {r.params['td']:.4f}", flush=True)
+    jobs = [(i, tr, car, args) for i, tr in enumerate(trajs)]
+    if args.workers > 1:
+        ctx = multiprocessing.get_context("spawn")  # no fork after numba's threads started
+        with ProcessPoolExecutor(args.workers, mp_context=ctx, initializer=_one_thread) as pool:
+            rows = []
+            for row in pool.map(_trial, jobs):
+                rows.append(row)
+                _report(row, args.trials)
+    else:
+        rows = []
+        for job in jobs:
+            rows.append(_trial(job))
+            _report(rows[-1], args.trials)
     wall = time.perf_counter() - t0
     n = len(rows)
     summary = {}

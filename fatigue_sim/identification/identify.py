@@ -33,13 +33,14 @@ from .uncertainty import (
     QUANTITIES,
     Interval,
     bootstrap_intervals,
+    calibrated_cutoffs,
     ml_refine,
     profile_intervals,
     wald_intervals,
     whiteness,
 )
 
-INTERVAL_METHODS = ("auto", "profile", "bootstrap", "wald", "none")
+INTERVAL_METHODS = ("auto", "profile", "profile-calibrated", "bootstrap", "wald", "none")
 POLISH_BUDGET = 2000
 
 
@@ -304,7 +305,8 @@ def identify(records: Any, road: Road | Sequence[Road] | None = None,
              bounds: Any = None, budget: int | None = None, seed: int | None = 0,
              sections: str | None = None, polish: bool = False, intervals: str | None = "auto",
              holdout: float | None = None, validation: Any = None, level: float = 0.95,
-             n_boot: int = 200, options: dict[str, Any] | None = None,
+             n_boot: int = 200, n_calibration: int = 99,
+             options: dict[str, Any] | None = None,
              callback: Callable[[Any], Any] | None = None, x0: Any = None,
              form: str = "neural", driver_vehicle: VehicleParams | None = None,
              driver_u_min: float = DRIVER_MIN_SPEED, check_stability: bool = True,
@@ -338,8 +340,12 @@ def identify(records: Any, road: Road | Sequence[Road] | None = None,
     polish : bool
         After the identifier, a local least-squares polish (tight trust-region least squares on
         the same objective; a deviation from the paper, its evaluations reported apart).
-    intervals : {"auto", "profile", "bootstrap", "wald", "none"} or None
+    intervals : {"auto", "profile", "profile-calibrated", "bootstrap", "wald", "none"} or None
         ``"auto"``: profile likelihood for ``"ml"``, parametric bootstrap for ``"paper"``.
+        ``"profile-calibrated"``: profile likelihood with each quantity's cut-off calibrated by
+        parametric bootstrap instead of χ²₁ (the likelihood of (T_h, t_d) is often multimodal,
+        which makes the χ²₁ intervals under-cover slightly); ``n_calibration`` closed-loop
+        replicates, about 0.15 s each for a 60-s record.
     holdout : float, optional
         Fraction of each record's cost samples, at its end, held out for validation.
     validation : records, optional
@@ -348,6 +354,8 @@ def identify(records: Any, road: Road | Sequence[Road] | None = None,
         Confidence level of the intervals (default 0.95).
     n_boot : int
         Bootstrap replicates (``intervals="bootstrap"``).
+    n_calibration : int
+        Replicates that calibrate the cut-offs (``intervals="profile-calibrated"``).
     options : dict, optional
         Options of the method (e.g. ``{"tight": True}`` for CMA-ES, DE, LSQ; RCQGA's
         :class:`~fatigue_sim.identification.rcqga.RCQGAOptions`).
@@ -382,6 +390,7 @@ def identify(records: Any, road: Road | Sequence[Road] | None = None,
         iv_method = "profile" if cfg.kind == "ml" else "bootstrap"
     level = check_scalar("level", level, 0.5, 0.999)
     n_boot = check_int("n_boot", n_boot, 10, 100_000)
+    n_calibration = check_int("n_calibration", n_calibration, 19, 100_000)
     if not isinstance(polish, bool):
         raise ValueError(f"polish must be True or False, got {polish!r}")
     veh_list = vehicle
@@ -434,12 +443,24 @@ def identify(records: Any, road: Road | Sequence[Road] | None = None,
         obj.records, None, list(obj.vehicles), config=replace(cfg, kind="ml"), form=form,
         driver_u_min=driver_u_min, driver_vehicle=driver_vehicle)
     x_ml = None
-    if iv_method in ("profile", "wald"):
+    if iv_method in ("profile", "profile-calibrated", "wald"):
         x_ml, rss_min, n1 = ml_refine(ml_obj, x, b)
         n_iv += n1
-        if iv_method == "profile":
+        cutoffs = None
+        if iv_method == "profile-calibrated":
+            cutoffs, lrs, n3 = calibrated_cutoffs(
+                lambda recs: ReplayObjective(recs, None, list(ml_obj.vehicles),
+                                             config=ml_obj.config, form=form,
+                                             driver_u_min=driver_u_min,
+                                             driver_vehicle=driver_vehicle),
+                _simulator(ml_obj, x_ml, sigma), x_ml, b, n_calibration,
+                np.random.default_rng(s_boot), level)
+            n_iv += n3
+            reps = lrs
+        if iv_method != "wald":
             ivs, n2, x_ml = profile_intervals(ml_obj, x_ml, b, level, rss_min=rss_min,
-                                              rng=np.random.default_rng(s_iv))
+                                              rng=np.random.default_rng(s_iv),
+                                              cutoffs=cutoffs)
         else:
             ivs, n2 = wald_intervals(ml_obj, x_ml, b, level)
         n_iv += n2
@@ -472,7 +493,7 @@ def identify(records: Any, road: Road | Sequence[Road] | None = None,
         if cfg.kind == "ml" and float(ml_obj(x_ml)) < cost * (1 - 1e-9):
             message += ("; the interval computation found a lower cost than the identifier "
                         f"at {info['ml_params']} (the identifier stopped in a local minimum)")
-    if cfg.kind == "paper" and iv_method in ("profile", "wald"):
+    if cfg.kind == "paper" and iv_method in ("profile", "profile-calibrated", "wald"):
         info["note"] = ("intervals are the δ_sw likelihood's, centred on the ML estimate, not "
                         "on the J_E estimate")
     return IdentificationResult(
@@ -486,12 +507,11 @@ def identify(records: Any, road: Road | Sequence[Road] | None = None,
         info=info, bootstrap_replicates=reps, _objective=obj)
 
 
-def _bootstrap(obj: ReplayObjective, x: np.ndarray, sigma: float, bounds: np.ndarray,
-               n_boot: int, rng: np.random.Generator, level: float
-               ) -> tuple[dict[str, Interval], np.ndarray, int]:
+def _simulator(obj: ReplayObjective, x: np.ndarray, sigma: float
+               ) -> Callable[[np.random.Generator], list[Any]]:
+    """Closed-loop records like ``obj``'s (roads, cars, speeds, start) at θ = x, noise σ."""
     from ..simulate import simulate
 
-    count = [0]
     p = DriverParams(float(x[0]), float(x[1]), float(x[2]), min(sigma, 0.5))
     drv = PreviewFollowerDriver(p, obj.driver_vehicle, form=obj.form, blend=obj.blend,
                                 u_min=obj.driver_u_min)
@@ -504,6 +524,15 @@ def _bootstrap(obj: ReplayObjective, x: np.ndarray, sigma: float, bounds: np.nda
                                 s0=float(rec.s[0]), y0=float(rec.y[0]),
                                 heading0=_heading0(rec)))
         return out
+
+    return sim
+
+
+def _bootstrap(obj: ReplayObjective, x: np.ndarray, sigma: float, bounds: np.ndarray,
+               n_boot: int, rng: np.random.Generator, level: float
+               ) -> tuple[dict[str, Interval], np.ndarray, int]:
+    count = [0]
+    sim = _simulator(obj, x, sigma)
 
     def est(recs: list[Any]) -> np.ndarray:
         o = ReplayObjective(recs, None, list(obj.vehicles), config=obj.config, form=obj.form,

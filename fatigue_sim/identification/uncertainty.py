@@ -375,7 +375,8 @@ def profile_intervals(obj: ReplayObjective, x_ml: np.ndarray, bounds: np.ndarray
                       quantities: tuple[str, ...] = tuple(QUANTITIES), *,
                       n_starts: int = 8, rng: np.random.Generator | None = None,
                       stop_lr: float | None = None, max_steps: int = 200,
-                      max_restarts: int = 4) -> tuple[dict[str, Interval], int, np.ndarray]:
+                      max_restarts: int = 4, cutoffs: dict[str, float] | None = None
+                      ) -> tuple[dict[str, Interval], int, np.ndarray]:
     """Profile-likelihood intervals of the δ_sw channel, aware of several modes.
 
     The likelihood of (T_h, t_d) can have several local maxima (lag and delay trade off). The
@@ -389,13 +390,17 @@ def profile_intervals(obj: ReplayObjective, x_ml: np.ndarray, bounds: np.ndarray
     crossed into another mode's basin (its last point inside the set descends to a minimum not
     yet known) adds that minimum and restarts.
 
+    ``cutoffs`` replaces χ²₁(level) by a cut-off per quantity (see :func:`calibrated_cutoffs`).
+
     Returns (intervals, number of replay evaluations, the global ML point).
     """
     c = _Counted(obj)
     n = obj.n_est
     rng = rng if rng is not None else np.random.default_rng(0)
-    q = float(scipy.stats.chi2.ppf(level, 1))
-    stop = q + 3.0 if stop_lr is None else stop_lr
+    q_chi2 = float(scipy.stats.chi2.ppf(level, 1))
+    qs = {name: q_chi2 if cutoffs is None else float(cutoffs[name]) for name in quantities}
+    q = max(qs.values())  # minima inside any quantity's set
+    label = "profile" if cutoffs is None else "profile-calibrated"
     extra: list[np.ndarray] = []
     x_ml = np.asarray(x_ml, dtype=float)
     cache: dict[tuple[float, bytes, str, float], tuple[float | None, bool, list[np.ndarray]]] = {}
@@ -420,8 +425,12 @@ def profile_intervals(obj: ReplayObjective, x_ml: np.ndarray, bounds: np.ndarray
             for name in quantities:
                 a = np.array(QUANTITIES[name])
                 prof = _Profile(c, name, bounds)
+                qn = qs[name]
+                stop = qn + 3.0 if stop_lr is None else stop_lr
                 lows, highs, lflags, hflags = [], [], [], []
-                for (x, _), cov in zip(inside, covs):
+                for (x, r), cov in zip(inside, covs):
+                    if n * math.log(r / rss_min) > qn:  # this mode is outside g's set
+                        continue
                     var = float(a @ cov @ a)
                     se = math.sqrt(var) if var > 0 else math.nan
                     g = float(a @ x)
@@ -429,7 +438,7 @@ def profile_intervals(obj: ReplayObjective, x_ml: np.ndarray, bounds: np.ndarray
                         key = (rss_min, x.tobytes(), name, sign)
                         if key not in cache:  # a restart re-walks only from new minima
                             pts: list[np.ndarray] = []
-                            e, at_box = _sweep(prof, x, rss_min, n, q, se, sign, stop,
+                            e, at_box = _sweep(prof, x, rss_min, n, qn, se, sign, stop,
                                                max_steps, pts)
                             cache[key] = (e, at_box, pts)
                             ends_in.extend(pts)
@@ -437,7 +446,7 @@ def profile_intervals(obj: ReplayObjective, x_ml: np.ndarray, bounds: np.ndarray
                         ends.append(g if e is None else e)
                         flags.append(at_box)
                 lo_i, hi_i = int(np.argmin(lows)), int(np.argmax(highs))
-                method = "profile" if len(inside) == 1 else "profile-multimodal"
+                method = label if len(lows) == 1 else f"{label}-multimodal"
                 out[name] = Interval(float(a @ x_best), float(lows[lo_i]), float(highs[hi_i]),
                                      level, method, (bool(lflags[lo_i]), bool(hflags[hi_i])))
             # did a walk cross into the basin of a minimum not yet known?
@@ -461,6 +470,44 @@ def profile_intervals(obj: ReplayObjective, x_ml: np.ndarray, bounds: np.ndarray
             extra = [better.theta]
     raise ValueError("profile likelihood: the ML point kept moving; the likelihood is too "
                      "flat or multimodal for intervals on this record")
+
+
+def calibrated_cutoffs(make_objective: Callable[[Any], ReplayObjective],
+                       simulate_like: Callable[[np.random.Generator], Any], x_hat: np.ndarray,
+                       bounds: np.ndarray, n_boot: int, rng: np.random.Generator,
+                       level: float = 0.95, quantities: tuple[str, ...] = tuple(QUANTITIES),
+                       n_starts: int = 8) -> tuple[dict[str, float], np.ndarray, int]:
+    """Cut-offs of the profile LR calibrated by parametric bootstrap.
+
+    With several modes in (T_h, t_d) the profile likelihood ratio at the true value is not χ²₁:
+    its tail is heavier, and intervals with the χ²₁ cut-off under-cover (t_d and T_p − t_d at
+    ~89 % for a nominal 95 %; docs/design-notes.md). Here records are simulated at ``x_hat``
+    (``simulate_like(rng)``, closed loop, noise σ̂), and for each the profile LR of every
+    quantity at its value in x_hat — the truth of that world — is computed: the global
+    minimum from ``n_starts`` Sobol' starts plus x_hat, the constrained minimum from every mode
+    found. The cut-off of a quantity is the ``level`` quantile of its replicates (never below
+    χ²₁(level)/2, so that a lucky small sample cannot collapse an interval).
+
+    Returns (cut-offs by quantity, the replicate LRs (n_boot, len(quantities)), evaluations).
+    """
+    x_hat = np.asarray(x_hat, dtype=float)
+    lrs = np.empty((n_boot, len(quantities)))
+    n_evals = 0
+    for bi in range(n_boot):
+        ob = make_objective(simulate_like(rng))
+        c = _Counted(ob)
+        minima = local_minima(ob, bounds, x_hat, n_starts, rng, c)
+        rss_min = minima[0][1]
+        for j, name in enumerate(quantities):
+            prof = _Profile(c, name, bounds)
+            g = float(prof.a @ x_hat)
+            best = min(prof.solve(g, x0[prof.free])[0] for x0, _ in minima)
+            lrs[bi, j] = ob.n_est * math.log(max(best, rss_min) / rss_min)
+        n_evals += c.n
+    floor = 0.5 * float(scipy.stats.chi2.ppf(level, 1))
+    cut = {name: max(float(np.quantile(lrs[:, j], level)), floor)
+           for j, name in enumerate(quantities)}
+    return cut, lrs, n_evals
 
 
 def whiteness(obj: ReplayObjective, x: np.ndarray, lags: int = 25, alpha: float = 0.01
@@ -521,5 +568,5 @@ def bootstrap_intervals(estimate: Callable[[Any], np.ndarray], simulate_like: Ca
     return out, reps
 
 
-__all__ = ["QUANTITIES", "Interval", "bootstrap_intervals", "ml_refine", "profile_intervals",
-           "wald_covariance", "wald_intervals", "whiteness"]
+__all__ = ["QUANTITIES", "Interval", "bootstrap_intervals", "calibrated_cutoffs", "ml_refine",
+           "profile_intervals", "wald_covariance", "wald_intervals", "whiteness"]
