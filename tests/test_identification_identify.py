@@ -253,3 +253,27 @@ def test_noise_free_truth_gives_finite_diagnostics(road):
 
     w = whiteness(obj, np.array([1.35, 0.15, 0.30]))
     assert w["white"] and w["ljung_box_Q"] == 0.0 and all(np.isfinite(w["acf"]))
+
+
+def test_calibrated_profile_intervals(road):
+    """Bootstrap-calibrated cut-offs: one per quantity, and intervals nested as the cut-offs."""
+    rec = simulate(road, CAR, TRUTH, duration=20.0, seed=5)
+    base = identify(rec, road, CAR, method="lsq", intervals="profile", seed=1,
+                    check_stability=False)
+    cal = identify(rec, road, CAR, method="lsq", intervals="profile-calibrated",
+                   n_calibration=19, seed=1, check_stability=False)
+    assert cal.interval_method == "profile-calibrated"
+    lrs = cal.bootstrap_replicates
+    assert lrs.shape == (19, 5) and np.all(lrs >= 0) and np.all(np.isfinite(lrs))
+    assert cal.n_evals_intervals > base.n_evals_intervals
+    for j, name in enumerate(("Tp", "Th", "td", "Tp-td", "Th+td")):
+        a, b = base.intervals[name], cal.intervals[name]
+        assert b.method.startswith("profile-calibrated")
+        cut = max(np.quantile(lrs[:, j], 0.95), 0.5 * 3.841458820694124)
+        if cut >= 3.8415:  # a larger cut-off gives a wider (containing) interval
+            assert b.low <= a.low + 1e-9 and b.high >= a.high - 1e-9
+        else:
+            assert b.low >= a.low - 1e-9 and b.high <= a.high + 1e-9
+    again = identify(rec, road, CAR, method="lsq", intervals="profile-calibrated",
+                     n_calibration=19, seed=1, check_stability=False)
+    assert again.intervals == cal.intervals

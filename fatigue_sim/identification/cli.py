@@ -64,6 +64,7 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     res = identify(rec, None, veh, method=args.method, objective=args.objective,
                    budget=args.budget, seed=args.seed, sections=args.sections,
                    polish=args.polish, intervals=args.intervals, holdout=args.holdout,
+                   n_calibration=args.n_calibration,
                    n_boot=args.n_boot, options=_options(args.option))
     print(f"record {args.record}: {rec.n_steps} samples of {rec.dt:g} s on {rec.road.name}"
           + (f" (derived: {', '.join(rec.derived)})" if rec.derived else ""))
@@ -85,6 +86,7 @@ def _cmd_identify(args: argparse.Namespace) -> int:
 def register(subparsers: Any) -> None:
     """Add the ``identify`` subcommand."""
     from .base import IDENTIFIERS
+    from .identify import INTERVAL_METHODS
 
     p = subparsers.add_parser("identify", help="identify driver parameters (Tp, Th, td) from a "
                                                "record (CSV/Parquet)")
@@ -101,9 +103,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--sections", choices=("gentle", "large_curvature"),
                    help="restrict the cost to one section kind")
     p.add_argument("--polish", action="store_true", help="local least-squares polish")
-    p.add_argument("--intervals", default="auto",
-                   choices=("auto", "profile", "bootstrap", "wald", "none"))
+    p.add_argument("--intervals", default="auto", choices=INTERVAL_METHODS)
     p.add_argument("--n-boot", type=int, default=200, help="bootstrap replicates")
+    p.add_argument("--n-calibration", type=int, default=99,
+                   help="replicates calibrating the cut-offs (--intervals profile-calibrated)")
     p.add_argument("--holdout", type=float, help="fraction held out for validation")
     p.add_argument("--option", action="append", metavar="KEY=VALUE",
                    help="method option (JSON value), repeatable, e.g. --option tight=true")
