@@ -186,14 +186,14 @@ class _Truth:
 
 def _road_check(spec: CampaignSpec, road: Road, kind: str, seed: int) -> float:
     """Top speed of an episode on ``road``; raises ValueError if the road is too short."""
-    from .simulate import _check_road_length
+    from .simulate import check_road_length
 
     u_max = episode_top_speed(road, spec.duration, spec.dt, speed=spec.speed)
     n = spec.n_steps
     U = (np.full(n + 1, spec.speed) if spec.speed is not None
          else road.speed_schedule(spec.duration, spec.dt).u)
     try:
-        _check_road_length(road, 0.0, U, spec.dt, spec.preview, None)
+        check_road_length(road, 0.0, U, spec.dt, spec.preview)
     except ValueError as exc:
         raise ValueError(f"{kind} road (seed {seed}): {exc}; use shorter episodes or "
                          f"roads.source = 'random' with a longer roads.length") from None

@@ -337,7 +337,7 @@ def simulate(road: Road | Sequence[Road], vehicle: VehicleParams | Sequence[Vehi
         for d in pairs[b]:
             d.internal_vehicle(vehicles[b]).check_speed(max(umax, d.u_min),
                                                         name="the driver's model speed")
-        _check_road_length(roads[b], s0s[b], U[b], dt, preview, b if batched else None)
+        check_road_length(roads[b], s0s[b], U[b], dt, preview, b if batched else None)
         if speeds[b] is not None and np.ndim(speeds[b]) == 0:
             _warn_lateral_accel(roads[b], float(U[b, 0]), s0s[b], U[b], dt, preview)
 
@@ -402,8 +402,14 @@ def simulate(road: Road | Sequence[Road], vehicle: VehicleParams | Sequence[Vehi
                       seed=seed_meta, sensor_noise=sensor_noise)
 
 
-def _check_road_length(road: Road, s0: float, u: np.ndarray, dt: float, preview: PreviewGrid,
-                       row: int | None) -> None:
+def check_road_length(road: Road, s0: float, u: np.ndarray, dt: float, preview: PreviewGrid,
+                      row: int | None = None) -> None:
+    """Raise ValueError, saying by how much, if ``road`` is too short for an episode.
+
+    ``u`` holds the speeds at t_0..t_N [m/s]; the road must reach the end of the travel plus the
+    preview horizon at the top speed, with a margin of 1 % + 5 m (the car's station can run ahead
+    of the centreline distance by |κ y|). ``row`` names the episode of a batch in the message.
+    """
     if s0 >= road.length:
         raise ValueError(f"s0 must be in [0, {road.length:g}) m (the road's length), got {s0:g}")
     travel = float(np.sum(0.5 * (u[1:] + u[:-1])) * dt)
@@ -431,4 +437,4 @@ def _warn_lateral_accel(road: Road, u: float, s0: float, U: np.ndarray, dt: floa
 
 
 __all__ = ["DESCRIPTIONS", "FIELDS", "UNITS", "DriverParams", "SensorNoise", "Trajectory",
-           "simulate"]
+           "check_road_length", "simulate"]
