@@ -791,123 +791,248 @@ def delay_lag_noise(dp, ck, hist, k, delta, alpha, d, z):
 # --------------------------------------------------------------------------------------------
 # closed loop
 # --------------------------------------------------------------------------------------------
+@njit(**_INLINE)
+def _cl_views(b, ROFF, RN, RDS, VP, DVP, DP, U, EMAP, EIDX, Z, OS, OY, OYD, OYDD, ODSW, ODCMD,
+              ONOISE, OX, OYY, OPSI, OV, OR, OSEC):
+    """Episode b's constants and rows (1-D views: one base pointer per array in the loop):
+    (table offset, knots, ds, car, driver-vehicle, driver per kind 0 and 1, speeds, normals,
+    vehicle maps, the 13 output rows)."""
+    return (ROFF[b], RN[b], RDS[b], packed_tuple(VP[b]), packed_tuple(DVP[b]),
+            packed_tuple(DP[b, 0]), packed_tuple(DP[b, 1]), U[b], Z[b], EMAP[EIDX[b]],
+            (OS[b], OY[b], OYD[b], OYDD[b], ODSW[b], ODCMD[b], ONOISE[b], OX[b], OYY[b], OPSI[b],
+             OV[b], OR[b], OSEC[b]))
+
+
+@njit(**_INLINE)
+def _cl_begin(ep, lag, RX, RY, RTX, RTY, INIT, b, dt):
+    """Initial state of episode b (views ``ep``) and its (α, d) of both kinds in ``lag``.
+
+    The state is (s, X, Y, ψ, cos ψ, sin ψ, v, r, lag state δ, the previous step's δ_sw and
+    ÿ*, the speed and section kind the driver terms belong to, the terms G, w4, gain, T_c).
+    """
+    # (α, d) of both kinds in memory: held in registers and selected by the section kind,
+    # LLVM folds the two exp() into one call per step, or redoes t_d/dt every step
+    lag[0], lag[1] = driver_lag(ep[5], dt)
+    lag[2], lag[3] = driver_lag(ep[6], dt)
+    # on the road at s0, offset y0, heading error heading0, v = r = 0
+    s = INIT[b, 0]
+    X, Y, psi, c, sn = initial_pose(RX, RY, RTX, RTY, ep[0], ep[1], ep[2], s, INIT[b, 1],
+                                    INIT[b, 2])
+    # the driver's speed-dependent terms are recomputed only when u or the section kind change
+    return (s, X, Y, psi, c, sn, 0.0, 0.0, 0.0, 0.0, np.nan, -1.0, -1, 0.0, 0.0, 0.0, 0.0)
+
+
+@njit(**_INLINE)
+def _cl_project(st, ep, RX, RY, RTX, RTY, RK):
+    """Step 1's projection of the car of state ``st`` onto its road: (s, y, tx, ty, cx, cy)."""
+    return project(RX, RY, RTX, RTY, RK, ep[0], ep[1], ep[2], st[1], st[2], st[0])
+
+
+@njit(**_INLINE)
+def _cl_step(k, st, ep, hist, lag, RX, RY, RTX, RTY, RK, RSEC, dt, dtau, max_offset, max_ay,
+             cos_max_he):
+    """Step k of an episode from state ``st`` (:func:`_cl_begin`), DESIGN.md §3.3 steps 1-6:
+    writes the outputs at k and returns (the state after the step, whether the episode goes
+    on; False = it freezes at k). In three parts, so that :func:`closed_loop_pair` can
+    interleave two episodes part by part."""
+    d = _cl_decide(k, st, _cl_project(st, ep, RX, RY, RTX, RTY, RK), ep, hist, lag, RX, RY,
+                   RTX, RTY, RSEC, dt, dtau, max_offset, max_ay, cos_max_he)
+    return _cl_advance(k, d, ep, RK, dt)
+
+
+@njit(**_INLINE)
+def _cl_decide(k, st, proj, ep, hist, lag, RX, RY, RTX, RTY, RSEC, dt, dtau, max_offset,
+               max_ay, cos_max_he):
+    """Steps 1-5 after the projection ``proj`` (:func:`_cl_project`): sense, decide, delay,
+    lag, disturbance; writes the outputs at k. Returns (state with the new s and driver
+    state, δ_sw, y, tx, ty, whether the car is inside the limits)."""
+    s, X, Y, psi, c, sn, v, r, delta, dsw_prev, ystar_prev, u_terms, sec_terms, G, w4, gain, \
+        Tc = st
+    off, n, ds, vp, dvp, dp0, dp1, u_b, z_b, _, out = ep
+    os_, oy, oyd, oydd, odsw, odcmd, onoise, ox, oyy, opsi, ov, orr, osec = out
+    u = u_b[k]
+    # 1. sense
+    s, lat, tx, ty, cx, cy = proj
+    cos_he, sin_he = heading_terms(c, sn, tx, ty)
+    ydot = u * sin_he + v * cos_he
+    yddot = lateral_accel(vp, v, r, dsw_prev, u)
+    sec = section_at(RSEC, off, n, ds, s)
+    dp = dp0 if sec == 0 else dp1
+    # 2. decide, 3. delay, 4. lag, 5. disturbance
+    fp = preview_fp(RX, RY, RTX, RTY, off, n, ds, s, u, dp[DRV_TP], dtau, cx, cy, tx, ty)
+    if u != u_terms or sec != sec_terms:
+        G, w4, gain, Tc = driver_terms(dp, dvp, u)
+        u_terms = u
+        sec_terms = sec
+    ck, ystar_prev = command_from_terms(dp, G, w4, gain, Tc, fp, lat, ydot, yddot,
+                                        ystar_prev, dt)
+    kl = np.uint64(2 * sec)
+    dsw, delta, noise = delay_lag_noise(dp, ck, hist, k, delta, lag[kl], lag[kl + _U1],
+                                        z_b[k])
+    os_[k] = s
+    oy[k] = lat
+    oyd[k] = ydot
+    oydd[k] = yddot
+    odsw[k] = dsw
+    odcmd[k] = delta
+    onoise[k] = noise
+    ox[k] = X
+    oyy[k] = Y
+    opsi[k] = psi
+    ov[k] = v
+    orr[k] = r
+    osec[k] = sec
+    inside = not (abs(lat) > max_offset or abs(yddot) > max_ay or cos_he < cos_max_he)
+    return ((s, X, Y, psi, c, sn, v, r, delta, dsw_prev, ystar_prev, u_terms, sec_terms, G, w4,
+             gain, Tc), dsw, lat, tx, ty, inside)
+
+
+@njit(**_INLINE)
+def _cl_advance(k, decided, ep, RK, dt):
+    """Step 6 after :func:`_cl_decide`: advance the vehicle with δ_sw held and guess the next
+    station. Returns (the state at k + 1, whether the episode goes on)."""
+    st, dsw, lat, tx, ty, go_on = decided
+    if not go_on:
+        return st, False
+    s, X, Y, psi, c, sn, v, r, delta, dsw_prev, ystar_prev, u_terms, sec_terms, G, w4, gain, \
+        Tc = st
+    off, n, ds = ep[0], ep[1], ep[2]
+    u_b, emap = ep[7], ep[9]
+    E = (emap[k, 0], emap[k, 1], emap[k, 2], emap[k, 3], emap[k, 4], emap[k, 5])
+    Xn, Yn, psin, cn, snn, vn, rn = vehicle_advance(E, X, Y, psi, c, sn, v, r, dsw, u_b[k],
+                                                    u_b[k + 1], dt)
+    go_on = (math.isfinite(Xn) and math.isfinite(Yn) and math.isfinite(psin)
+             and math.isfinite(vn) and math.isfinite(rn) and math.isfinite(delta))
+    if go_on:
+        s = next_station(RK, off, n, ds, s, lat, X, Y, Xn, Yn, tx, ty)
+        X, Y, psi, c, sn, v, r = Xn, Yn, psin, cn, snn, vn, rn
+        dsw_prev = dsw
+    return (s, X, Y, psi, c, sn, v, r, delta, dsw_prev, ystar_prev, u_terms, sec_terms, G, w4,
+            gain, Tc), go_on
+
+
+@njit(**_INLINE)
+def _cl_run(k0, st, ep, hist, lag, RX, RY, RTX, RTY, RK, RSEC, dt, dtau, max_offset, max_ay,
+            cos_max_he):
+    """Steps k0..N-1 of one episode from state ``st``; the step it froze at, or -1."""
+    for k in range(k0, ep[8].shape[0]):
+        st, go_on = _cl_step(k, st, ep, hist, lag, RX, RY, RTX, RTY, RK, RSEC, dt, dtau,
+                             max_offset, max_ay, cos_max_he)
+        if not go_on:
+            return k
+    return -1
+
+
+@njit(**_INLINE)
+def _cl_freeze(frozen, b, ep, ODIV):
+    """Record the frozen step of episode b and hold its outputs at their value there."""
+    ODIV[b] = frozen
+    if frozen < 0:
+        return
+    os_, oy, oyd, oydd, odsw, odcmd, onoise, ox, oyy, opsi, ov, orr, osec = ep[10]
+    for k in range(frozen + 1, os_.shape[0]):
+        os_[k] = os_[frozen]
+        oy[k] = oy[frozen]
+        oyd[k] = oyd[frozen]
+        oydd[k] = oydd[frozen]
+        odsw[k] = odsw[frozen]
+        odcmd[k] = odcmd[frozen]
+        onoise[k] = onoise[frozen]
+        ox[k] = ox[frozen]
+        oyy[k] = oyy[frozen]
+        opsi[k] = opsi[frozen]
+        ov[k] = ov[frozen]
+        orr[k] = orr[frozen]
+        osec[k] = osec[frozen]
+
+
 @njit(**_NO_NRT)
 def closed_loop_episode(b, hist, lag, RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS, VP, DVP, DP, U,
                         EMAP, EIDX, Z, INIT, dt, dtau, max_offset, max_ay, cos_max_he, OS, OY,
                         OYD, OYDD, ODSW, ODCMD, ONOISE, OX, OYY, OPSI, OV, OR, OSEC, ODIV):
     """Episode b of :func:`closed_loop_kernel`, with workspaces ``hist`` (N commands, zeroed)
-    and ``lag`` (4). The row body of both compiled loops, compiled without reference counting
-    (:data:`_NO_NRT`)."""
+    and ``lag`` (4). Compiled without reference counting (:data:`_NO_NRT`)."""
+    ep = _cl_views(b, ROFF, RN, RDS, VP, DVP, DP, U, EMAP, EIDX, Z, OS, OY, OYD, OYDD, ODSW,
+                   ODCMD, ONOISE, OX, OYY, OPSI, OV, OR, OSEC)
+    st = _cl_begin(ep, lag, RX, RY, RTX, RTY, INIT, b, dt)
+    frozen = _cl_run(0, st, ep, hist, lag, RX, RY, RTX, RTY, RK, RSEC, dt, dtau, max_offset,
+                     max_ay, cos_max_he)
+    _cl_freeze(frozen, b, ep, ODIV)
+
+
+@njit(**_NO_NRT)
+def closed_loop_pair(b, hist, lag, RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS, VP, DVP, DP, U,
+                     EMAP, EIDX, Z, INIT, dt, dtau, max_offset, max_ay, cos_max_he, OS, OY, OYD,
+                     OYDD, ODSW, ODCMD, ONOISE, OX, OYY, OPSI, OV, OR, OSEC, ODIV):
+    """Episodes b and b+1 of :func:`closed_loop_kernel` advanced in step, with workspaces
+    ``hist`` (2 × N commands, zeroed) and ``lag`` (8).
+
+    A step of one episode is one long chain of dependent operations (the projection's Newton
+    iterations, the driver's divisions, the vehicle step), which a core runs latency-bound.
+    Here the three parts of a step (:func:`_cl_project`, :func:`_cl_decide`,
+    :func:`_cl_advance`) of the two episodes alternate, so each block holds two independent
+    chains the core overlaps: 1.28x per core (docs/design-notes.md, "Two episodes per
+    loop"; four episodes gained nothing more). Each episode's operations are those of
+    :func:`closed_loop_episode` in the same order, so the results are the same bits. When
+    one episode freezes the other runs on alone (:func:`_cl_run`).
+    """
+    h0 = hist[0]
+    h1 = hist[1]
+    l0 = lag[0]
+    l1 = lag[1]
+    e0 = _cl_views(b, ROFF, RN, RDS, VP, DVP, DP, U, EMAP, EIDX, Z, OS, OY, OYD, OYDD, ODSW,
+                   ODCMD, ONOISE, OX, OYY, OPSI, OV, OR, OSEC)
+    e1 = _cl_views(b + 1, ROFF, RN, RDS, VP, DVP, DP, U, EMAP, EIDX, Z, OS, OY, OYD, OYDD, ODSW,
+                   ODCMD, ONOISE, OX, OYY, OPSI, OV, OR, OSEC)
+    s0 = _cl_begin(e0, l0, RX, RY, RTX, RTY, INIT, b, dt)
+    s1 = _cl_begin(e1, l1, RX, RY, RTX, RTY, INIT, b + 1, dt)
     N = Z.shape[1]
-    off = ROFF[b]
-    n = RN[b]
-    ds = RDS[b]
-    vp = packed_tuple(VP[b])
-    dvp = packed_tuple(DVP[b])
-    dp0 = packed_tuple(DP[b, 0])
-    dp1 = packed_tuple(DP[b, 1])
-    # (α, d) of both kinds in memory: held in registers and selected by the section kind,
-    # LLVM folds the two exp() into one call per step, or redoes t_d/dt every step
-    lag[0], lag[1] = driver_lag(dp0, dt)
-    lag[2], lag[3] = driver_lag(dp1, dt)
-    # rows of this episode (1-D views: one base pointer per array in the loop)
-    u_b = U[b]
-    z_b = Z[b]
-    emap = EMAP[EIDX[b]]
-    os_, oy, oyd, oydd = OS[b], OY[b], OYD[b], OYDD[b]
-    odsw, odcmd, onoise = ODSW[b], ODCMD[b], ONOISE[b]
-    ox, oyy, opsi, ov, orr, osec = OX[b], OYY[b], OPSI[b], OV[b], OR[b], OSEC[b]
-    # initial state: on the road at s0, offset y0, heading error heading0, v = r = 0
-    s = INIT[b, 0]
-    X, Y, psi, c, sn = initial_pose(RX, RY, RTX, RTY, off, n, ds, s, INIT[b, 1], INIT[b, 2])
-    v = 0.0
-    r = 0.0
-    delta = 0.0
-    dsw_prev = 0.0
-    ystar_prev = np.nan
-    ODIV[b] = -1
-    frozen = -1
-    # the driver's speed-dependent terms, recomputed only when u or the section kind change
-    u_terms = -1.0
-    sec_terms = -1
-    G = w4 = gain = Tc = 0.0
+    f0 = f1 = -1
     for k in range(N):
-        u = u_b[k]
-        # 1. sense
-        s, lat, tx, ty, cx, cy = project(RX, RY, RTX, RTY, RK, off, n, ds, X, Y, s)
-        cos_he, sin_he = heading_terms(c, sn, tx, ty)
-        ydot = u * sin_he + v * cos_he
-        yddot = lateral_accel(vp, v, r, dsw_prev, u)
-        sec = section_at(RSEC, off, n, ds, s)
-        dp = dp0 if sec == 0 else dp1
-        # 2. decide, 3. delay, 4. lag, 5. disturbance
-        fp = preview_fp(RX, RY, RTX, RTY, off, n, ds, s, u, dp[DRV_TP], dtau, cx, cy, tx, ty)
-        if u != u_terms or sec != sec_terms:
-            G, w4, gain, Tc = driver_terms(dp, dvp, u)
-            u_terms = u
-            sec_terms = sec
-        ck, ystar_prev = command_from_terms(dp, G, w4, gain, Tc, fp, lat, ydot, yddot,
-                                            ystar_prev, dt)
-        kl = np.uint64(2 * sec)
-        dsw, delta, noise = delay_lag_noise(dp, ck, hist, k, delta, lag[kl], lag[kl + _U1],
-                                            z_b[k])
-        os_[k] = s
-        oy[k] = lat
-        oyd[k] = ydot
-        oydd[k] = yddot
-        odsw[k] = dsw
-        odcmd[k] = delta
-        onoise[k] = noise
-        ox[k] = X
-        oyy[k] = Y
-        opsi[k] = psi
-        ov[k] = v
-        orr[k] = r
-        osec[k] = sec
-        if abs(lat) > max_offset or abs(yddot) > max_ay or cos_he < cos_max_he:
-            frozen = k
+        p0 = _cl_project(s0, e0, RX, RY, RTX, RTY, RK)
+        p1 = _cl_project(s1, e1, RX, RY, RTX, RTY, RK)
+        d0 = _cl_decide(k, s0, p0, e0, h0, l0, RX, RY, RTX, RTY, RSEC, dt, dtau, max_offset,
+                        max_ay, cos_max_he)
+        d1 = _cl_decide(k, s1, p1, e1, h1, l1, RX, RY, RTX, RTY, RSEC, dt, dtau, max_offset,
+                        max_ay, cos_max_he)
+        s0, go0 = _cl_advance(k, d0, e0, RK, dt)
+        s1, go1 = _cl_advance(k, d1, e1, RK, dt)
+        if not (go0 and go1):
+            # one froze at k: the other goes on alone
+            if go0:
+                f1 = k
+                f0 = _cl_run(k + 1, s0, e0, h0, l0, RX, RY, RTX, RTY, RK, RSEC, dt, dtau,
+                             max_offset, max_ay, cos_max_he)
+            elif go1:
+                f0 = k
+                f1 = _cl_run(k + 1, s1, e1, h1, l1, RX, RY, RTX, RTY, RK, RSEC, dt, dtau,
+                             max_offset, max_ay, cos_max_he)
+            else:
+                f0 = f1 = k
             break
-        # 6. advance the vehicle with dsw held
-        u1 = u_b[k + 1]
-        E = (emap[k, 0], emap[k, 1], emap[k, 2], emap[k, 3], emap[k, 4], emap[k, 5])
-        Xn, Yn, psin, cn, snn, vn, rn = vehicle_advance(E, X, Y, psi, c, sn, v, r, dsw,
-                                                        u, u1, dt)
-        if not (math.isfinite(Xn) and math.isfinite(Yn) and math.isfinite(psin)
-                and math.isfinite(vn) and math.isfinite(rn) and math.isfinite(delta)):
-            frozen = k
-            break
-        s = next_station(RK, off, n, ds, s, lat, X, Y, Xn, Yn, tx, ty)
-        X, Y, psi, c, sn, v, r = Xn, Yn, psin, cn, snn, vn, rn
-        dsw_prev = dsw
-    if frozen >= 0:
-        ODIV[b] = frozen
-        for k in range(frozen + 1, N):
-            os_[k] = os_[frozen]
-            oy[k] = oy[frozen]
-            oyd[k] = oyd[frozen]
-            oydd[k] = oydd[frozen]
-            odsw[k] = odsw[frozen]
-            odcmd[k] = odcmd[frozen]
-            onoise[k] = onoise[frozen]
-            ox[k] = ox[frozen]
-            oyy[k] = oyy[frozen]
-            opsi[k] = opsi[frozen]
-            ov[k] = ov[frozen]
-            orr[k] = orr[frozen]
-            osec[k] = osec[frozen]
+    _cl_freeze(f0, b, e0, ODIV)
+    _cl_freeze(f1, b + 1, e1, ODIV)
 
 
 @njit(parallel=True, **_JIT)
 def closed_loop_parallel(RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS, VP, DVP, DP, U, EMAP, EIDX, Z,
                          INIT, dt, dtau, max_offset, max_ay, cos_max_he, OS, OY, OYD, OYDD, ODSW,
                          ODCMD, ONOISE, OX, OYY, OPSI, OV, OR, OSEC, ODIV):
-    """:func:`closed_loop_kernel` as a numba parallel loop over episodes."""
+    """:func:`closed_loop_kernel` as a numba parallel loop over pairs of episodes."""
     B, N = Z.shape
-    for b in prange(B):
-        closed_loop_episode(b, np.zeros(N), np.empty(4),
-                            RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS, VP, DVP, DP, U, EMAP,
-                            EIDX, Z, INIT, dt, dtau, max_offset, max_ay, cos_max_he, OS, OY, OYD,
-                            OYDD, ODSW, ODCMD, ONOISE, OX, OYY, OPSI, OV, OR, OSEC, ODIV)
+    for i in prange((B + 1) // 2):
+        b = 2 * i
+        if b + 1 < B:
+            closed_loop_pair(b, np.zeros((2, N)), np.empty((2, 4)),
+                             RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS, VP, DVP, DP, U, EMAP,
+                             EIDX, Z, INIT, dt, dtau, max_offset, max_ay, cos_max_he, OS, OY,
+                             OYD, OYDD, ODSW, ODCMD, ONOISE, OX, OYY, OPSI, OV, OR, OSEC, ODIV)
+        else:
+            closed_loop_episode(b, np.zeros(N), np.empty(4),
+                                RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS, VP, DVP, DP, U, EMAP,
+                                EIDX, Z, INIT, dt, dtau, max_offset, max_ay, cos_max_he, OS, OY,
+                                OYD, OYDD, ODSW, ODCMD, ONOISE, OX, OYY, OPSI, OV, OR, OSEC,
+                                ODIV)
 
 
 @njit(**_JIT)
@@ -916,11 +1041,17 @@ def closed_loop_serial(RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS, VP, DVP, DP, U
                        ODCMD, ONOISE, OX, OYY, OPSI, OV, OR, OSEC, ODIV):
     """:func:`closed_loop_kernel` in the calling thread: no parallel region on any layer."""
     B, N = Z.shape
-    hist = np.empty(N)
-    lag = np.empty(4)
-    for b in range(B):
+    hist = np.empty((2, N))
+    lag = np.empty((2, 4))
+    for b in range(0, B - 1, 2):
         hist[:] = 0.0
-        closed_loop_episode(b, hist, lag,
+        closed_loop_pair(b, hist, lag,
+                         RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS, VP, DVP, DP, U, EMAP,
+                         EIDX, Z, INIT, dt, dtau, max_offset, max_ay, cos_max_he, OS, OY, OYD,
+                         OYDD, ODSW, ODCMD, ONOISE, OX, OYY, OPSI, OV, OR, OSEC, ODIV)
+    if B % 2:
+        hist[0] = 0.0
+        closed_loop_episode(B - 1, hist[0], lag[0],
                             RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS, VP, DVP, DP, U, EMAP,
                             EIDX, Z, INIT, dt, dtau, max_offset, max_ay, cos_max_he, OS, OY, OYD,
                             OYDD, ODSW, ODCMD, ONOISE, OX, OYY, OPSI, OV, OR, OSEC, ODIV)

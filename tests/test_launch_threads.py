@@ -75,3 +75,28 @@ def test_results_do_not_depend_on_the_thread_count(monkeypatch, road):
     single = simulate(road, VehicleParams(), drivers[2], duration=15.0, seed=7)
     assert np.array_equal(single.y, many.y[2]) and np.array_equal(single.delta_sw,
                                                                    many.delta_sw[2])
+
+
+@pytest.mark.parametrize("forced_team", [False, True])
+def test_pairs_of_episodes_equal_single_episodes(monkeypatch, forced_team):
+    """Batches run two episodes per loop (``closed_loop_pair``); every row equals its episode
+    run alone (``closed_loop_episode``) bit for bit, also when one of a pair freezes before,
+    after or at the same step as the other, and for the odd episode of an odd batch."""
+    road = Road.preset("large_curvature", seed=1)
+    ok = [DriverParams(1.3, 0.12, 0.25, 0.01), DriverParams(1.1, 0.2, 0.35, 0.0)]
+    bad = [DriverParams(0.4, 0.3, 0.6, 0.0), DriverParams(0.45, 0.25, 0.55, 0.01)]
+    # pairs: first freezes, second freezes, both at different steps, both at the same step;
+    # then the odd one
+    drivers = [bad[0], ok[0], ok[1], bad[1], bad[0], bad[1], bad[0], bad[0], ok[0]]
+    seeds = [10, 11, 12, 13, 14, 15, 20, 20, 16]
+    monkeypatch.setattr(K, "PARALLEL_MIN_STEPS", 1 if forced_team else 10**15)
+    batch = simulate(road, VehicleParams(), drivers, duration=30.0, seed=seeds)
+    div = np.asarray(batch.diverged_at)
+    assert (div[[0, 3, 4, 5, 6, 7]] >= 0).all() and (div[[1, 2, 8]] < 0).all()
+    assert div[4] != div[5] and div[6] == div[7]
+    for b, (d, sd) in enumerate(zip(drivers, seeds)):
+        one = simulate(road, VehicleParams(), d, duration=30.0, seed=sd)
+        assert int(np.asarray(one.diverged_at)) == div[b]
+        for name in ("s", "y", "ydot", "yddot", "delta_sw", "X", "Y", "psi", "v", "r",
+                     "section"):
+            assert getattr(one, name).tobytes() == getattr(batch, name)[b].tobytes(), (b, name)
