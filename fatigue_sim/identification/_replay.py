@@ -45,6 +45,7 @@ from .. import _kernels as K
 K.drop_stale_cache(__file__, K.__file__)
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 _INLINE = {**_JIT, "inline": "always"}
+_NO_NRT = {**_JIT, "_nrt": False}  # nothing allocated inside; the caller owns the arrays
 
 BLOCK = 256
 """Samples per block: the per-candidate command history and the lag's input of one block stay in
@@ -87,6 +88,18 @@ def _profile_rows(PT, Tp, dtau):
 
 
 @njit(**_INLINE)
+def _uniform(G, T1, TY1, nb):
+    """Whether G[:nb], T1[:nb], TY1[:nb] each hold one value (the speed did not change)."""
+    g = G[0]
+    a = T1[0]
+    y = TY1[0]
+    same = True
+    for kk in range(nb):
+        same &= (G[kk] == g) & (T1[kk] == a) & (TY1[kk] == y)
+    return same
+
+
+@njit(**_INLINE)
 def _commands(PT, STEP, i0, nb, form, Tp, Th, td, blend, dtau, dt, out, ysp):
     """out[kk] = c_{k0+kk}, the driver's command from the measured signals of rows i0 + kk.
 
@@ -105,6 +118,15 @@ def _commands(PT, STEP, i0, nb, form, Tp, Th, td, blend, dtau, dt, out, ysp):
     T1 = STEP[S_T1, i0:i1]
     TY1 = STEP[S_TY1, i0:i1]
     if form == K.FORM_NEURAL:
+        if _uniform(G, T1, TY1, nb):
+            # constant speed over the block (every gentle-road record): eq. 3's gains are
+            # the same numbers at every sample, so they are computed once (two divisions
+            # per candidate-step fewer, same bits)
+            _K0, w4, gain = K.driver_gains(Tp, Th, td, G[0], T1[0], TY1[0])
+            for kk in range(nb):
+                fp = K.catmull_rom(P0[kk], P1[kk], P2[kk], P3[kk], t)
+                out[kk] = K.neural_from_gains(Tp, w4, gain, fp, Y[kk], YD[kk], YDD[kk])
+            return ysp
         for kk in range(nb):
             fp = K.catmull_rom(P0[kk], P1[kk], P2[kk], P3[kk], t)
             out[kk] = K.neural_command(Tp, Th, td, G[kk], T1[kk], TY1[kk], fp, Y[kk], YD[kk],
@@ -272,9 +294,13 @@ def _lag_paper_lanes(U, AL, ST, SV, q, g, nb, i0, STEP, MASK, RESTART, PHI, GAM,
     another and vectorises without run-time alias checks (with nine state arrays it needed
     more checks than it will emit, and the loop stayed scalar)."""
     G = LANES
+    # slices, not ST[c, q + l]: numba wraps negative indices, which made q + l a gather
+    ALq = AL[q:q + g]
     for c in range(9):
+        src = ST[c, q:q + g]
+        dst = SV[c * G:c * G + g]
         for l in range(g):
-            SV[c * G + l] = ST[c, q + l]
+            dst[l] = src[l]
     for kk in range(nb):
         i = i0 + kk
         dsw = STEP[S_DSW, i]
@@ -300,9 +326,9 @@ def _lag_paper_lanes(U, AL, ST, SV, q, g, nb, i0, STEP, MASK, RESTART, PHI, GAM,
         g1 = GAM[i, 1]
         g2 = GAM[i, 2]
         g3 = GAM[i, 3]
-        Ur = U[kk]
+        Ur = U[kk, q:q + g]
         for l in range(g):
-            x = AL[q + l] * SV[l] + Ur[q + l]
+            x = ALq[l] * SV[l] + Ur[l]
             SV[l] = x
             r = dsw - x
             SV[G + l] += w0 * (r * r)
@@ -319,8 +345,10 @@ def _lag_paper_lanes(U, AL, ST, SV, q, g, nb, i0, STEP, MASK, RESTART, PHI, GAM,
             SV[7 * G + l] = f32 * e2 + f33 * e3 + g3 * r
             SV[8 * G + l] = r
     for c in range(9):
+        src = SV[c * G:c * G + g]
+        dst = ST[c, q:q + g]
         for l in range(g):
-            ST[c, q + l] = SV[c * G + l]
+            dst[l] = src[l]
 
 
 @njit(**_INLINE)
@@ -338,16 +366,27 @@ def _chunk(p0, p1, r0, r1, TH, ROFF, PT, STEP, dt, dtau, form, blend, MASK, pape
     """Candidates p0 ≤ p < p1 over records r0 ≤ j < r1 (pooled): SSE[p] and optional errors."""
     pc = p1 - p0
     W = _history_window(TH, p0, p1, dt)
-    H = np.zeros((pc, W + BLOCK))
-    UT = np.empty((pc, BLOCK))
-    U = np.empty((BLOCK, pc))
-    AL = np.empty(pc)
-    OMA = np.empty(pc)
-    DD = np.empty(pc)
-    MS = np.empty(pc, dtype=np.int64)
-    YSP = np.empty(pc)
-    ST = np.zeros((9, pc))  # δ, the three sums, e = (y, ψ, v, r) errors, previous residual
-    SV = np.empty(9 * LANES)
+    _chunk_body(p0, p1, r0, r1, TH, ROFF, PT, STEP, dt, dtau, form, blend, MASK, paper, RESTART,
+                PHI, GAM, CAY, DAY, want_res, RT, EAYT, EYT, SSE, W, np.zeros((pc, W + BLOCK)),
+                np.empty((pc, BLOCK)), np.empty((BLOCK, pc)), np.empty((5, pc)),
+                np.empty(pc, dtype=np.int64), np.zeros((9, pc)), np.empty(9 * LANES))
+
+
+@njit(**_NO_NRT)
+def _chunk_body(p0, p1, r0, r1, TH, ROFF, PT, STEP, dt, dtau, form, blend, MASK, paper, RESTART,
+                PHI, GAM, CAY, DAY, want_res, RT, EAYT, EYT, SSE, W, H, UT, U, CW, MS, ST, SV):
+    """:func:`_chunk` with its workspaces: the command histories H (zeroed), the lag inputs
+    UT and U (its transpose), per-candidate constants CW, delay shifts MS, the state ST
+    (zeroed; δ, the three sums, e = (y, ψ, v, r) errors, previous residual) and SV
+    (:func:`_lag_paper_lanes`). Compiled without reference counts: a plain compiled loop pays
+    two atomic operations per array view it hands to an inlined helper, and this one hands
+    over about twenty per candidate and block (docs/design-notes.md, "Serial kernels without
+    reference counts")."""
+    pc = p1 - p0
+    AL = CW[0]
+    OMA = CW[1]
+    DD = CW[2]
+    YSP = CW[3]
     DL = ST[0]
     S0 = ST[1]
     S1 = ST[2]
