@@ -194,6 +194,61 @@ def _lc_records(n: int) -> tuple[Road, list]:
     return road, [simulate(road, CAR, truth, duration=60.0, seed=s) for s in range(n)]
 
 
+def _paper_estimate(n_records: int) -> dict:
+    """CPU seconds per record of ``reproduce --scale paper``'s pipelines (RCQGA on J_E at the
+    paper budget without intervals; the baseline on the ML objective with 95 % profile
+    intervals), on ``n_records`` episodes per road kind of the paper campaign (repetition 0,
+    spread over its cells), and the run's estimate from them."""
+    import dataclasses
+    import tempfile
+
+    from fatigue_sim.campaign import PAPER
+    from fatigue_sim.dataset import generate, load
+    from fatigue_sim.reproduce.spec import BASELINE
+
+    spec = dataclasses.replace(PAPER, name="paper_r1", repetitions=1)
+    rows, per = [], {}
+    print(f"\n| paper campaign, {n_records} records per road kind | RCQGA/J_E, paper budget, "
+          f"CPU [s] | {BASELINE}/ML with profile intervals, CPU [s] |")
+    print("|---|---|---|")
+    with tempfile.TemporaryDirectory() as tmp:
+        generate(spec, Path(tmp) / "ds", progress=False, workers=1)
+        ds = load(Path(tmp) / "ds")
+        warm = ds.episode(0)  # compile first: the figures are per record, not per process
+        identify(warm, warm.road, warm.driver_vehicle, method="rcqga", objective="paper",
+                 budget=180, intervals="none", check_stability=False)
+        identify(warm, warm.road, warm.driver_vehicle, method=BASELINE, objective="ml",
+                 budget=180, intervals="profile", check_stability=False)
+        for kind in ("gentle", "large_curvature"):
+            ids = ds.select(road_kind=kind)
+            pick = ids[np.linspace(0, len(ids) - 1, n_records).round().astype(int)]
+            rq, ml = [], []
+            for e in pick:
+                rec = ds.episode(int(e))
+                c0 = time.process_time()
+                identify(rec, rec.road, rec.driver_vehicle, method="rcqga", objective="paper",
+                         seed=int(e), intervals="none", check_stability=False)
+                rq.append(time.process_time() - c0)
+                c0 = time.process_time()
+                identify(rec, rec.road, rec.driver_vehicle, method=BASELINE, objective="ml",
+                         seed=int(e), intervals="profile", check_stability=False)
+                ml.append(time.process_time() - c0)
+            per[kind] = float(np.mean(rq) + np.mean(ml))
+            rows.append({"road_kind": kind, "episodes": pick.tolist(), "rcqga_paper_cpu_s": rq,
+                         "baseline_ml_profile_cpu_s": ml})
+            print(f"| {kind} | {np.median(rq):.2f} [mean {np.mean(rq):.2f}] | "
+                  f"{np.median(ml):.2f} [mean {np.mean(ml):.2f}] |", flush=True)
+    total_core_s = 1260 * per["gentle"] + 1260 * per["large_curvature"]
+    eff = 1.2  # throughput of the two shared vCPUs relative to one (issue 13)
+    print(f"\nreproduce --scale paper, identification alone (1,260 records of each kind; "
+          f"means): {per['gentle']:.2f} + {per['large_curvature']:.2f} core-s per record -> "
+          f"{total_core_s / 3600:.2f} core-hours; {total_core_s / eff / 60:.0f} min on two "
+          f"vCPUs at {eff}x one core, {total_core_s / 2 / 60:.0f} min at 2x (the other stages "
+          f"add Fig. 3, generation, tracking and the analysis); linear in cores on a cluster")
+    return {"rows": rows, "core_s_per_record": per, "total_core_s": total_core_s,
+            "minutes_at_1.2x": total_core_s / eff / 60, "minutes_at_2x": total_core_s / 120}
+
+
 def speed(repeats: int, n_records: int, reference: bool) -> dict:
     import numba
 
@@ -311,22 +366,9 @@ def speed(repeats: int, n_records: int, reference: bool) -> dict:
               f"{int(np.median(nev)):,} | {flagged}/{len(recs)} |", flush=True)
 
     # ---- reproduce --scale paper -------------------------------------------------------------
-    rcq = res["rcqga_ml"]["median_cpu_s"]
-    per = {}
-    for key in ("gentle", "large_curvature"):
-        d = res[f"lsq_{key}"]
-        per[key] = rcq + float(np.mean(d["intervals_cpu_s"])) \
-            + float(np.mean(d["lsq_with_intervals_cpu_s"]))
-    total_core_s = 1260 * per["gentle"] + 1260 * per["large_curvature"]
-    eff = 1.2  # measured throughput of the two shared vCPUs relative to one (issue 13)
-    res["reproduce_paper_estimate"] = {"core_s_per_record": per, "total_core_s": total_core_s,
-                                       "two_vcpu_efficiency": eff,
-                                       "minutes_on_this_machine": total_core_s / eff / 60}
-    print(f"\nreproduce --scale paper (1,260 gentle + 1,260 large-curvature records; per record "
-          f"RCQGA at the paper budget, its intervals, LSQ with intervals; means): "
-          f"{per['gentle']:.2f} + {per['large_curvature']:.2f} core-s per record -> "
-          f"{total_core_s / 3600:.2f} core-hours, about {total_core_s / eff / 60:.0f} min on "
-          f"this 2-vCPU machine (2 vCPUs ~ {eff}x one core); linear in cores on a cluster")
+    # its two pipelines per record, on episodes of the paper campaign itself (one repetition:
+    # every profile, level, vehicle and road kind), as stage_identify runs them
+    res["reproduce_paper_estimate"] = _paper_estimate(n_records)
     res["machine_after"] = _machine()
     print(f"load average after: {res['machine_after']['load_avg_1_5_15']}")
     return res

@@ -78,6 +78,19 @@ def delay_shift(d, n):
 
 
 @njit(**_INLINE)
+def delay_shift_exact(d, n):
+    """:func:`delay_shift`, and also m = d when d is an integer: k − d is then exact, so
+    ⌊k − d⌋ = k − d and the stencil parameter is 0.0 on both of :func:`_delayed`'s paths (the
+    same bits). RCQGA puts about half of its candidates on a bound, where t_d/dt is an
+    integer (0.05 s, 0.70 s at dt = 0.01 s). The Jacobian keeps :func:`delay_shift`: its two
+    paths differ in the last bits of ∂ĉ/∂t_d."""
+    m = math.ceil(d)
+    if m == d and m >= 2:
+        return m
+    return delay_shift(d, n)
+
+
+@njit(**_INLINE)
 def _profile_rows(PT, Tp, dtau):
     """The four grid rows and the parameter of ``profile_fp``'s Catmull-Rom stencil at T_p."""
     q = Tp / dtau
@@ -405,7 +418,7 @@ def _chunk_body(p0, p1, r0, r1, TH, ROFF, PT, STEP, dt, dtau, form, blend, MASK,
         a = ROFF[j]
         n = ROFF[j + 1] - a
         for q in range(pc):
-            MS[q] = delay_shift(DD[q], n)
+            MS[q] = delay_shift_exact(DD[q], n)
             YSP[q] = np.nan
         H[:, :] = 0.0
         DL[:] = 0.0
