@@ -360,9 +360,78 @@ def gauss_newton_least_squares(terms: Callable[[np.ndarray], tuple[float, np.nda
 
     x0 = np.clip(np.asarray(x0, dtype=float), lo, hi)
     x0 = np.clip(x0, lo + 1e-10 * (hi - lo), hi - 1e-10 * (hi - lo))
-    return scipy.optimize.least_squares(lambda x: at(x)[0], x0, jac=lambda x, *_: at(x)[1],
-                                        bounds=(lo, hi), method="trf", x_scale=hi - lo,
-                                        ftol=ftol, xtol=xtol, gtol=gtol, max_nfev=max_nfev)
+    if _TRF is None:  # another scipy: its public entry point
+        return scipy.optimize.least_squares(lambda x: at(x)[0], x0, jac=lambda x, *_: at(x)[1],
+                                            bounds=(lo, hi), method="trf", x_scale=hi - lo,
+                                            ftol=ftol, xtol=xtol, gtol=gtol, max_nfev=max_nfev)
+    return _trf_direct(at, x0, lo, hi, ftol=ftol, xtol=xtol, gtol=gtol, max_nfev=max_nfev)
+
+
+def _scipy_trf() -> tuple[Any, ...] | None:
+    """scipy's trust-region reflective solver and the helpers ``least_squares`` prepares its
+    arguments with, if their signatures are those :func:`_trf_direct` was written against
+    (scipy 1.12 to 1.17); else None (then ``least_squares`` itself is called)."""
+    try:
+        import importlib
+        import inspect
+
+        ls = importlib.import_module("scipy.optimize._lsq.least_squares")
+        trf = importlib.import_module("scipy.optimize._lsq.trf").trf
+        common = importlib.import_module("scipy.optimize._lsq.common")
+        expected = ["fun", "jac", "x0", "f0", "J0", "lb", "ub", "ftol", "xtol", "gtol",
+                    "max_nfev", "x_scale", "loss_function", "tr_solver", "tr_options",
+                    "verbose", "callback"]
+        if list(inspect.signature(trf).parameters) != expected:
+            return None
+        if list(inspect.signature(ls.check_x_scale).parameters) != ["x_scale", "x0", "method"]:
+            return None
+        return (trf, ls.prepare_bounds, ls.check_x_scale, ls.check_tolerance,
+                common.in_bounds, common.make_strictly_feasible, ls.TERMINATION_MESSAGES)
+    except (ImportError, AttributeError, TypeError, ValueError):
+        return None
+
+
+_TRF = _scipy_trf()
+
+
+def _trf_direct(at: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], x0: np.ndarray,
+                lo: np.ndarray, hi: np.ndarray, *, ftol: float, xtol: float, gtol: float,
+                max_nfev: int | None) -> scipy.optimize.OptimizeResult:
+    """``scipy.optimize.least_squares(fun, x0, jac, bounds=(lo, hi), method="trf",
+    x_scale=hi - lo, ...)`` for a dense Jacobian and the linear loss, without its wrappers.
+
+    The same argument preparation, in the same order (``prepare_bounds``, ``check_x_scale``,
+    ``check_tolerance``, ``make_strictly_feasible``), then scipy's own ``trf`` on the plain
+    functions. ``least_squares`` would hand ``trf`` a ``VectorFunction`` that caches the last
+    point's values and copies arrays on every call (~20 % of a small problem's iteration);
+    ``at`` caches the last point itself, so ``trf`` sees the same values at the same points
+    and takes the same steps (tested against ``least_squares``: same x, cost, nfev, njev,
+    status).
+    """
+    trf, prepare_bounds, check_x_scale, check_tolerance, in_bounds, feasible, messages = _TRF
+    x0 = np.atleast_1d(x0).astype(float)
+    lb, ub = prepare_bounds((lo, hi), x0.shape[0])
+    if not in_bounds(x0, lb, ub):
+        raise ValueError("Initial guess is outside of provided bounds")
+    x_scale = check_x_scale(hi - lo, x0, "trf")
+    ftol, xtol, gtol = check_tolerance(ftol, xtol, gtol, "trf")
+    x0 = feasible(x0, lb, ub)
+
+    def fun(x: np.ndarray) -> np.ndarray:
+        return np.atleast_1d(at(x)[0]).copy()
+
+    def jac(x: np.ndarray) -> np.ndarray:
+        return np.atleast_2d(at(x)[1]).copy()
+
+    f0 = fun(x0)
+    J0 = jac(x0)
+    if not np.all(np.isfinite(f0)):
+        raise ValueError("Residuals are not finite in the initial point.")
+    result = trf(fun, jac, x0, f0, J0, lb, ub, ftol, xtol, gtol, max_nfev, x_scale, None,
+                 "exact", {}, 0, callback=None)
+    result.message = messages[result.status]
+    result.success = result.status > 0
+    return result
 
 
 def least_squares_from(problem: Problem, x0: np.ndarray, *, ftol: float, xtol: float,

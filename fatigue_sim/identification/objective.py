@@ -30,6 +30,7 @@ The whole population is evaluated in one call to a parallel numba kernel
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property
@@ -55,6 +56,7 @@ DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
 """Default search box [s] (DESIGN.md §4)."""
 CHANNELS: tuple[str, ...] = ("delta_sw", "yddot", "y")
 SERIAL_MAX = 4  # populations up to this size run on one thread (no thread start-up per call)
+_IU = np.array([[4, 5, 6], [5, 7, 8], [6, 8, 9]])  # JᵀJ's entries in the normal-equation rows
 
 
 @dataclass(frozen=True)
@@ -285,6 +287,7 @@ class ReplayObjective:
         self._groups = np.array([0, self.n_records], dtype=np.int64)
         self._form_code = FORMS.index(self.form)
         self._memo: tuple[np.ndarray, np.ndarray] | None = None
+        self._ne_calls: dict[int, tuple[Any, ...]] = {}  # normal_equations_point's kernel calls
         self._dom_lo = self.domain[:, 0] - 1e-12
         self._dom_hi = self.domain[:, 1] + 1e-12
         self.n_replayed = 0  # population rows actually replayed by __call__ (the rest repeated)
@@ -664,6 +667,36 @@ class ReplayObjective:
         iu = np.array([[4, 5, 6], [5, 7, 8], [6, 8, 9]])
         A = ne[:, iu]
         return SSE[:, 0].copy(), g, A
+
+    def normal_equations_point(self, x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        """:meth:`normal_equations` of one point x (3,) as (RSS, g (3,), A (3, 3)), the same
+        numbers bit for bit (the same serial kernel call), on a lean call path for the many
+        single-point calls of least squares and the profile likelihood: the domain check on
+        three scalars, the kernel's arguments and output buffers kept between calls (per thread).
+        """
+        x0, x1, x2 = float(x[0]), float(x[1]), float(x[2])
+        lo, hi = self._dom_lo, self._dom_hi
+        if not (lo[0] <= x0 <= hi[0] and lo[1] <= x1 <= hi[1] and lo[2] <= x2 <= hi[2]):
+            self.check_points(np.array([x0, x1, x2]))  # raises, naming the parameter
+        tid = threading.get_ident()
+        call = self._ne_calls.get(tid)  # buffers per thread: concurrent callers never share
+        if call is None:
+            pr = self._prep
+            RESTART, PHI, GAM, CAY, DAY = self._kernel_inputs(False)
+            X = np.empty((1, 3))
+            NE = np.empty((1, 3, 10))
+            SSE = np.empty((1, 3))
+            args = (self._items(1, False), self._groups, X, pr.ROFF, pr.PT, pr.STEP, self.dt,
+                    self.preview.dtau, self._form_code, self.blend, self._mask_est, False,
+                    RESTART, PHI, GAM, CAY, DAY, False, self._dummy4, NE, SSE)
+            call = self._ne_calls[tid] = (args, X, NE, SSE)
+        args, X, NE, SSE = call
+        X[0, 0] = x0
+        X[0, 1] = x1
+        X[0, 2] = x2
+        _replay.jacobian_kernel_serial(*args)
+        ne = NE[0, 0]
+        return float(SSE[0, 0]), ne[1:4].copy(), ne[_IU]
 
     def replay(self, x: Any) -> list[dict[str, np.ndarray]]:
         """The replay at one θ, per record: δ̂_sw, residual r, vehicle-channel errors, masks."""

@@ -76,17 +76,56 @@ class Interval:
 _UNLIMITED = 2**62  # the interval computations have no evaluation budget, only a count
 
 
+class IntervalCounter(EvaluationCounter):
+    """:class:`EvaluationCounter` of the interval computations, with a lean single-point path.
+
+    The interval computations make thousands of sequential single-point Gauss–Newton calls
+    (Levenberg–Marquardt and trust-region steps). For one point, :meth:`gauss_newton` calls
+    :meth:`ReplayObjective.normal_equations_point` (the same kernel, the same numbers) and does
+    the counter's bookkeeping inline, and it replays a point only once: a point evaluated
+    before (bit for bit: minima whose covariance is computed again, descents that revisit a
+    point) returns the stored terms. Every call is counted (1 + D evaluations) whether it was
+    replayed or not, so the counts are those of one replay per call.
+    """
+
+    def __init__(self, obj: ReplayObjective) -> None:
+        super().__init__(lambda X: obj.sse(X, paper=False)[:, 0], _UNLIMITED,
+                         residuals=obj.raw_residuals, gauss_newton=obj.normal_equations,
+                         keep_history=False)
+        self._obj = obj
+        self._seen: dict[bytes, tuple[float, np.ndarray, np.ndarray]] = {}
+        self.n_replayed = 0  # single-point Gauss-Newton calls actually replayed
+
+    def gauss_newton(self, X: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(f (P,), g (P, 3), A (P, 3, 3)) as :meth:`EvaluationCounter.gauss_newton`."""
+        X = np.asarray(X, dtype=float)
+        if X.shape != (1, 3) or self.stopped_by_callback or self.callback is not None:
+            return super().gauss_newton(X)
+        key = X.tobytes()
+        hit = self._seen.get(key)
+        if hit is None:
+            hit = self._obj.normal_equations_point(X[0])
+            self._seen[key] = hit
+            self.n_replayed += 1
+        f, g, A = hit
+        # EvaluationCounter._record's lean path (no history, no callback) for one point
+        self.n_evals += 4
+        self.n_batches += 1
+        if f < self.best_f:  # a NaN or inf RSS never is
+            self.best_f = f
+            self.best_x = np.array(X[0], dtype=float)
+        return np.array([f]), g[None, :].copy(), A[None, :, :].copy()
+
+
 def interval_counter(obj: ReplayObjective) -> EvaluationCounter:
     """The evaluation counter of the interval computations on ``obj``'s δ_sw channel.
 
     Its cost is the raw RSS (``sse(X, paper=False)[:, 0]``), its residuals the raw δ_sw
     residuals and its Gauss–Newton terms :meth:`ReplayObjective.normal_equations` (one replay
-    with forward-mode derivatives, counted 1 + 3 evaluations). ``best_x``/``best_f`` track the
-    lowest RSS seen by any computation on it.
+    with forward-mode derivatives, counted 1 + 3 evaluations; see :class:`IntervalCounter`).
+    ``best_x``/``best_f`` track the lowest RSS seen by any computation on it.
     """
-    return EvaluationCounter(lambda X: obj.sse(X, paper=False)[:, 0], _UNLIMITED,
-                             residuals=obj.raw_residuals, gauss_newton=obj.normal_equations,
-                             keep_history=False)
+    return IntervalCounter(obj)
 
 
 def bounded_lm(terms: Callable[[np.ndarray], tuple[float, np.ndarray, np.ndarray]],
