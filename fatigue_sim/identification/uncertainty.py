@@ -257,6 +257,10 @@ class _Profile:
             M[j, i] = 1.0
             M[self.dep, i] = -self.a[j] / self.a[self.dep]
         self.M = M
+        # scalars of theta() and the box for _terms' lean path
+        self._af = (float(self.a[self.free[0]]), float(self.a[self.free[1]]))
+        self._ad = float(self.a[self.dep])
+        self._box = tuple((float(bounds[j, 0]), float(bounds[j, 1])) for j in range(3))
 
     def theta(self, cval: float, z: np.ndarray) -> np.ndarray:
         """θ with the free coordinates z and g(θ) = cval."""
@@ -287,9 +291,19 @@ class _Profile:
         return bool(np.all(lo < hi))
 
     def _terms(self, cval: float, z: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-        th = self.theta(cval, z)
-        th = np.clip(th, self.bounds[:, 0], self.bounds[:, 1])  # rounding of the dependent one
-        f, g, A = self.c.gauss_newton(th[None, :])
+        # θ = theta(cval, z) clipped to the box (the rounding of the dependent coordinate), in
+        # float arithmetic: the same operations in the same order as theta()'s numpy scalars
+        # (Python's sum starts at 0) and np.clip's max-then-min, so the same bits
+        z0, z1 = float(z[0]), float(z[1])
+        af0, af1 = self._af
+        rest = 0 + af0 * z0
+        rest = rest + af1 * z1
+        th = [0.0, 0.0, 0.0]
+        th[self.free[0]] = z0
+        th[self.free[1]] = z1
+        th[self.dep] = (cval - rest) / self._ad
+        X = np.array([[min(max(t, lo), hi) for t, (lo, hi) in zip(th, self._box)]])
+        f, g, A = self.c.gauss_newton(X)
         M = self.M
         return float(f[0]), M.T @ g[0], M.T @ A[0] @ M
 
