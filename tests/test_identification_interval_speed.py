@@ -65,7 +65,7 @@ def test_interval_counter_matches_the_general_counter(obj):
     X = _points(obj)
     lean, plain = UN.interval_counter(obj), _plain_counter(obj)
     assert isinstance(lean, UN.IntervalCounter)
-    order = list(range(len(X))) + [3, 0, 3]  # exact repeats: replayed once, counted each time
+    order = [*range(len(X)), 3, 0, 3]  # exact repeats: replayed once, counted each time
     for i in order:
         a, b = lean.gauss_newton(X[i][None, :]), plain.gauss_newton(X[i][None, :])
         for u, v in zip(a, b):
