@@ -131,11 +131,90 @@ def test_direct_trf_checks_its_start_like_least_squares():
                                      bounds=(lo, hi))
 
 
-def test_profile_intervals_are_those_of_the_general_paths(obj, monkeypatch):
+def _reference_solve(self, cval, z0, rtol=1e-9):
+    """_Profile.solve as it was before branch ivspeed (numpy B = A + S and PSB update)."""
+    lo, hi = self.free_bounds(cval)
+    if not (lo[0] < hi[0] and lo[1] < hi[1]):
+        return math.inf, z0
+    s0, s1 = 1e-10 * float(hi[0] - lo[0]), 1e-10 * float(hi[1] - lo[1])
+    z = np.clip(np.asarray(z0, dtype=float), lo, hi)
+    f, g, A = self._terms(cval, z)
+    # B = A + S: the Gauss-Newton matrix plus a structured secant estimate S of the
+    # residual-curvature term Σ r ∇²r (PSB update from the exact gradients), which the
+    # Gauss-Newton step misses on a large-residual, weakly curved profile
+    S = np.zeros((2, 2))
+    mu = 1e-4
+    for _ in range(40):
+        g0, g1 = float(g[0]), float(g[1])
+        free0 = not ((z[0] <= lo[0] and g0 > 0) or (z[0] >= hi[0] and g0 < 0))
+        free1 = not ((z[1] <= lo[1] and g1 > 0) or (z[1] >= hi[1] and g1 < 0))
+        if not (free0 or free1):
+            break
+        B = A + S
+        a00 = float(B[0, 0]) + mu * (float(A[0, 0]) + 1e-300)
+        a11 = float(B[1, 1]) + mu * (float(A[1, 1]) + 1e-300)
+        a01 = float(B[0, 1])
+        if free0 and free1:
+            det = a00 * a11 - a01 * a01
+            if not (det > 0 and a00 > 0 and math.isfinite(det)):
+                mu *= 10.0
+                if mu > 1e8:
+                    break
+                continue
+            d0 = -(a11 * g0 - a01 * g1) / det
+            d1 = -(a00 * g1 - a01 * g0) / det
+        elif free0:
+            if not a00 > 0:
+                mu *= 10.0
+                continue
+            d0, d1 = -g0 / a00, 0.0
+        else:
+            if not a11 > 0:
+                mu *= 10.0
+                continue
+            d0, d1 = 0.0, -g1 / a11
+        zt = np.array([min(max(z[0] + d0, lo[0]), hi[0]), min(max(z[1] + d1, lo[1]), hi[1])])
+        if abs(zt[0] - z[0]) <= s0 and abs(zt[1] - z[1]) <= s1:
+            break
+        ft, gt, At = self._terms(cval, zt)
+        st = zt - z
+        ss = float(st @ st)
+        if ss > 0 and math.isfinite(ft):
+            rr = (gt - g) - At @ st - S @ st
+            S = S + (np.outer(rr, st) + np.outer(st, rr)) / ss \
+                - float(rr @ st) * np.outer(st, st) / (ss * ss)
+        if ft < f:
+            done = f - ft <= rtol * f
+            z, f, g, A = zt, ft, gt, At
+            mu = max(mu / 3.0, 1e-12)
+            if done:
+                break
+        else:
+            mu *= 10.0
+            if mu > 1e8:
+                break
+    return f, z
+
+
+@pytest.fixture(scope="module")
+def gentle():
+    """A weakly identified gentle-road record (issue 9's spec): several modes, restarts."""
+    road = Road.preset("gentle", seed=11)
+    rec = simulate(road, CAR, DriverParams(1.6, 0.12, 0.23, math.radians(0.6)), duration=60.0,
+                   seed=0)
+    return ReplayObjective(rec, vehicle=CAR)
+
+
+@pytest.mark.parametrize("which", ["large_curvature", "gentle"])
+def test_profile_intervals_are_those_of_the_general_paths(obj, gentle, which, monkeypatch):
     """The whole interval computation (local minima from Sobol' starts, walks, exits, basin
-    checks) on the lean paths and on the general ones: identical intervals, ML point, counts."""
+    checks) on the lean paths and on the general ones (and the constrained solver as it was):
+    identical intervals, ML point, counts."""
+    if which == "gentle":
+        obj, x = gentle, np.array([1.55, 0.1, 0.25])
+    else:
+        x = np.array([1.3, 0.17, 0.28])
     b = check_bounds(None, obj)
-    x = np.array([1.3, 0.17, 0.28])
     new = UN.profile_intervals(obj, x, b, rng=np.random.default_rng(7))
     monkeypatch.setattr(UN, "interval_counter", _plain_counter)
     monkeypatch.setattr(BL, "_TRF", None)
@@ -147,6 +226,7 @@ def test_profile_intervals_are_those_of_the_general_paths(obj, monkeypatch):
         return float(f[0]), self.M.T @ g[0], self.M.T @ A[0] @ self.M
 
     monkeypatch.setattr(UN._Profile, "_terms", general_terms)
+    monkeypatch.setattr(UN._Profile, "solve", _reference_solve)
     old = UN.profile_intervals(obj, x, b, rng=np.random.default_rng(7))
     assert UN._Profile._terms is general_terms and old_terms is not general_terms
     assert new[1] == old[1] and np.array_equal(new[2], old[2])

@@ -325,7 +325,10 @@ class _Profile:
         # B = A + S: the Gauss-Newton matrix plus a structured secant estimate S of the
         # residual-curvature term Σ r ∇²r (PSB update from the exact gradients), which the
         # Gauss-Newton step misses on a large-residual, weakly curved profile
+        # (S is kept as an array for the matrix product and as its four entries; the update
+        # below is S's elementwise numpy expression written per entry: the same bits)
         S = np.zeros((2, 2))
+        S00 = S01 = S10 = S11 = 0.0
         mu = 1e-4
         for _ in range(40):
             g0, g1 = float(g[0]), float(g[1])
@@ -333,10 +336,10 @@ class _Profile:
             free1 = not ((z[1] <= lo[1] and g1 > 0) or (z[1] >= hi[1] and g1 < 0))
             if not (free0 or free1):
                 break
-            B = A + S
-            a00 = float(B[0, 0]) + mu * (float(A[0, 0]) + 1e-300)
-            a11 = float(B[1, 1]) + mu * (float(A[1, 1]) + 1e-300)
-            a01 = float(B[0, 1])
+            A00, A11 = float(A[0, 0]), float(A[1, 1])
+            a00 = (A00 + S00) + mu * (A00 + 1e-300)  # B = A + S, damped
+            a11 = (A11 + S11) + mu * (A11 + 1e-300)
+            a01 = float(A[0, 1]) + S01
             if free0 and free1:
                 det = a00 * a11 - a01 * a01
                 if not (det > 0 and a00 > 0 and math.isfinite(det)):
@@ -364,8 +367,16 @@ class _Profile:
             ss = float(st @ st)
             if ss > 0 and math.isfinite(ft):
                 rr = (gt - g) - At @ st - S @ st
-                S = S + (np.outer(rr, st) + np.outer(st, rr)) / ss \
-                    - float(rr @ st) * np.outer(st, st) / (ss * ss)
+                # S + (rr stᵀ + st rrᵀ)/ss − (rrᵀst) st stᵀ/ss², entry by entry
+                dd = float(rr @ st)
+                q = ss * ss
+                r0, r1 = float(rr[0]), float(rr[1])
+                t0, t1 = float(st[0]), float(st[1])
+                S00 = (S00 + (r0 * t0 + t0 * r0) / ss) - (dd * (t0 * t0)) / q
+                S01, S10 = ((S01 + (r0 * t1 + t0 * r1) / ss) - (dd * (t0 * t1)) / q,
+                            (S10 + (r1 * t0 + t1 * r0) / ss) - (dd * (t1 * t0)) / q)
+                S11 = (S11 + (r1 * t1 + t1 * r1) / ss) - (dd * (t1 * t1)) / q
+                S = np.array([[S00, S01], [S10, S11]])
             if ft < f:
                 done = f - ft <= rtol * f
                 z, f, g, A = zt, ft, gt, At
