@@ -806,5 +806,6 @@ def bootstrap_intervals(estimate: Callable[[Any], np.ndarray], simulate_like: Ca
     return out, reps
 
 
-__all__ = ["QUANTITIES", "Interval", "bootstrap_intervals", "calibrated_cutoffs", "ml_refine",
-           "profile_intervals", "wald_covariance", "wald_intervals", "whiteness"]
+__all__ = ["QUANTITIES", "Interval", "IntervalCounter", "bootstrap_intervals",
+           "calibrated_cutoffs", "ml_refine", "profile_intervals", "wald_covariance",
+           "wald_intervals", "whiteness"]
