@@ -82,6 +82,19 @@ def test_interval_counter_matches_the_general_counter(obj):
     assert lean.n_evals == plain.n_evals
 
 
+def test_interval_counter_evaluates_each_distinct_row_once(obj):
+    X = _points(obj)
+    lean, plain = UN.interval_counter(obj), _plain_counter(obj)
+    batches = [X[:5], np.vstack([X[3:8], X[3:4]]), X[[0, 0, 9]], X[4:5], X]
+    for B in batches:
+        a, b = lean.evaluate(B), plain.evaluate(B)
+        assert a.shape == b.shape and np.array_equal(a, b)
+        assert lean.n_evals == plain.n_evals and lean.best_f == plain.best_f
+        assert np.array_equal(lean.best_x, plain.best_x)
+    assert lean.n_rows_replayed == len(X)
+    assert np.array_equal(lean(X[:2]), plain(X[:2]))  # __call__ is evaluate
+
+
 def _terms_log(obj):
     calls = []
 

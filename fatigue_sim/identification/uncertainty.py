@@ -94,7 +94,40 @@ class IntervalCounter(EvaluationCounter):
                          keep_history=False)
         self._obj = obj
         self._seen: dict[bytes, tuple[float, np.ndarray, np.ndarray]] = {}
+        self._rss: dict[bytes, float] = {}  # evaluate()'s RSS by point
         self.n_replayed = 0  # single-point Gauss-Newton calls actually replayed
+        self.n_rows_replayed = 0  # rows of evaluate() actually replayed
+
+    def evaluate(self, X: Any) -> np.ndarray:
+        """RSS of a population (P, 3) as :meth:`EvaluationCounter.evaluate` (counts P), each
+        distinct point replayed once per counter: the segments of :func:`merge_basins`
+        between the same two minima are tested again in later passes (30–50 % of its rows on
+        gentle records). A row's RSS does not depend on the other rows of its population (the
+        kernel's arithmetic is per candidate), so the numbers are those of a full replay."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        if (self.callback is not None or self.stopped_by_callback or X.ndim != 2
+                or X.shape[1] != 3):
+            return super().evaluate(X)
+        self._reserve(X.shape[0])
+        keys = [x.tobytes() for x in X]
+        todo: dict[bytes, int] = {}
+        for i, k in enumerate(keys):
+            if k not in self._rss and k not in todo:
+                todo[k] = i
+        if todo:
+            rows = np.ascontiguousarray(X[list(todo.values())])
+            fr = np.asarray(self.fun(rows), dtype=float).reshape(-1)
+            if fr.shape[0] != rows.shape[0]:
+                raise ValueError(f"the objective returned {fr.shape[0]} values for "
+                                 f"{rows.shape[0]} points")
+            for k, v in zip(todo, fr.tolist()):
+                self._rss[k] = v
+            self.n_rows_replayed += len(todo)
+        f = np.array([self._rss[k] for k in keys])
+        self._record(X, f)
+        return f
+
+    __call__ = evaluate
 
     def gauss_newton(self, X: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(f (P,), g (P, 3), A (P, 3, 3)) as :meth:`EvaluationCounter.gauss_newton`."""
