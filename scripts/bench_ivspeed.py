@@ -11,6 +11,8 @@ points, at_bound flags, interval flags, ML point, evaluation counts).
     python scripts/bench_ivspeed.py run --dataset D --ids 0,360 --repeats 3
     # old (a copy of main) against new, alternating in the same run, with the exactness check
     python scripts/bench_ivspeed.py compare --dataset D --old /tmp/old --new . --repeats 3
+    # CPU per phase of the profile intervals (the code on PYTHONPATH)
+    python scripts/bench_ivspeed.py phases --dataset D
 
 ``compare`` starts one child process per (version, repeat), alternating old and new, and
 reports the median CPU seconds per record by road kind and whether every number is identical
@@ -100,6 +102,95 @@ def run(dataset: str, ids: list[int], profile: str | None = None) -> list[dict]:
     return out
 
 
+def phases(dataset: str, ids: list[int]) -> dict:
+    """CPU time per phase of ``profile_intervals`` (the outermost phase counts), the part of it
+    inside the single-point forward-mode call, and the Gauss–Newton calls per phase; means per
+    record by road kind (the same identify() call as :func:`run`)."""
+    import collections
+
+    import numba
+
+    numba.set_num_threads(1)
+    import fatigue_sim.identification.intervals as iv
+    import fatigue_sim.identification.uncertainty as un
+    from fatigue_sim.dataset import load
+    from fatigue_sim.identification import identify
+    from fatigue_sim.identification.campaign_spec import IdentificationSpec
+    from fatigue_sim.identification.campaign_worker import _replay_vehicle
+    from fatigue_sim.identification.objective import ReplayObjective
+    from fatigue_sim.identification.options import IdentifyOptions
+
+    ds = load(dataset, verify="size")
+    spec = IdentificationSpec(methods=("cmaes",), objectives=("ml",), seed=0,
+                              settings=IdentifyOptions(budget=None, intervals="profile"),
+                              episode_ids=tuple(ids))
+    state: dict[str, str | None] = {"phase": None}
+    cpu: collections.Counter = collections.Counter()
+    kern: collections.Counter = collections.Counter()
+    calls: collections.Counter = collections.Counter()
+
+    def in_kernel(f):
+        def g(self, X):
+            c0 = time.process_time()
+            try:
+                return f(self, X)
+            finally:
+                kern[state["phase"] or "other"] += time.process_time() - c0
+                calls[state["phase"] or "other"] += 1
+        return g
+
+    for name in ("normal_equations", "normal_equations_point"):  # the latter: ivspeed on
+        if hasattr(ReplayObjective, name):
+            setattr(ReplayObjective, name, in_kernel(getattr(ReplayObjective, name)))
+
+    def phase(name, f):
+        def g(*a, **k):
+            if state["phase"] is not None:
+                return f(*a, **k)
+            state["phase"] = name
+            c0 = time.process_time()
+            try:
+                return f(*a, **k)
+            finally:
+                cpu[name] += time.process_time() - c0
+                state["phase"] = None
+        return g
+
+    un.local_minima = phase("local_minima", un.local_minima)
+    un._walk = phase("walks", un._walk)
+    un._hull = phase("exits (hull)", un._hull)
+    un.merge_basins = phase("merge_basins (later passes)", un.merge_basins)
+    un.wald_covariance = phase("wald", un.wald_covariance)
+    un.ml_refine = phase("basin descents (lm)", un.ml_refine)
+    iv.ml_refine = phase("first ml_refine", iv.ml_refine)
+    r0 = ds.episode(ids[0])
+    identify(r0, r0.road, _replay_vehicle(r0), method="cmaes", objective="ml", seed=1,
+             budget=300, intervals="wald")
+    out: dict = {}
+    for e in ids:
+        rec = ds.episode(e)
+        cpu.clear()
+        kern.clear()
+        calls.clear()
+        identify(rec, rec.road, _replay_vehicle(rec), method="cmaes", objective="ml",
+                 seed=spec.episode_seed(e), **spec.settings.to_dict())
+        d = out.setdefault(rec.info["road_kind"], {"records": 0, "phases": {}})
+        d["records"] += 1
+        for ph in set(cpu) | set(calls):
+            row = d["phases"].setdefault(ph, [0.0, 0.0, 0])
+            row[0] += cpu[ph]
+            row[1] += kern[ph]
+            row[2] += calls[ph]
+    for kind, d in out.items():
+        n = d["records"]
+        print(f"\n{kind}: {n} records, mean per record")
+        print("| phase | CPU ms | in the forward-mode call ms | Gauss-Newton calls |")
+        print("|---|---|---|---|")
+        for ph, (c, k, m) in sorted(d["phases"].items(), key=lambda t: -t[1][0]):
+            print(f"| {ph} | {1e3 * c / n:.0f} | {1e3 * k / n:.0f} | {m / n:.0f} |")
+    return out
+
+
 def _child(pythonpath: str, dataset: str, ids: list[int], cache: str) -> list[dict]:
     env = {**os.environ, "PYTHONPATH": pythonpath, "NUMBA_CACHE_DIR": cache,
            "NUMBA_NUM_THREADS": "1"}
@@ -184,7 +275,7 @@ def check_parquet(path: str, rows: list[dict]) -> bool:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("mode", choices=("run", "compare"))
+    ap.add_argument("mode", choices=("run", "compare", "phases"))
     ap.add_argument("--dataset", default="/work/paper_run/reproduce_paper/dataset")
     ap.add_argument("--ids", default=",".join(map(str, GENTLE + LARGE)))
     ap.add_argument("--repeats", type=int, default=3)
@@ -196,6 +287,9 @@ def main() -> int:
     ids = [int(v) for v in a.ids.split(",")]
     if a.mode == "run":
         json.dump(run(a.dataset, ids, a.profile), sys.stdout)
+        return 0
+    if a.mode == "phases":
+        phases(a.dataset, ids)
         return 0
     return compare(a.dataset, a.old, a.new, ids, a.repeats, a.parquet)
 
