@@ -13,6 +13,8 @@ points, at_bound flags, interval flags, ML point, evaluation counts).
     python scripts/bench_ivspeed.py compare --dataset D --old /tmp/old --new . --repeats 3
     # CPU per phase of the profile intervals (the code on PYTHONPATH)
     python scripts/bench_ivspeed.py phases --dataset D
+    # the code on PYTHONPATH against a finished campaign's rows (any episodes)
+    python scripts/bench_ivspeed.py verify --dataset D --ids 0,5,9 --parquet P
 
 ``compare`` starts one child process per (version, repeat), alternating old and new, and
 reports the median CPU seconds per record by road kind and whether every number is identical
@@ -275,7 +277,7 @@ def check_parquet(path: str, rows: list[dict]) -> bool:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("mode", choices=("run", "compare", "phases"))
+    ap.add_argument("mode", choices=("run", "compare", "phases", "verify"))
     ap.add_argument("--dataset", default="/work/paper_run/reproduce_paper/dataset")
     ap.add_argument("--ids", default=",".join(map(str, GENTLE + LARGE)))
     ap.add_argument("--repeats", type=int, default=3)
@@ -291,6 +293,8 @@ def main() -> int:
     if a.mode == "phases":
         phases(a.dataset, ids)
         return 0
+    if a.mode == "verify":  # the code on PYTHONPATH against a finished campaign's rows
+        return 0 if check_parquet(a.parquet, run(a.dataset, ids)) else 1
     return compare(a.dataset, a.old, a.new, ids, a.repeats, a.parquet)
 
 
