@@ -370,7 +370,8 @@ def gauss_newton_least_squares(terms: Callable[[np.ndarray], tuple[float, np.nda
 def _scipy_trf() -> tuple[Any, ...] | None:
     """scipy's trust-region reflective solver and the helpers ``least_squares`` prepares its
     arguments with, if their signatures are those :func:`_trf_direct` was written against
-    (scipy 1.12 to 1.17); else None (then ``least_squares`` itself is called)."""
+    (written against scipy 1.17; a test checks the steps against ``least_squares``); else
+    None (then ``least_squares`` itself is called)."""
     try:
         import importlib
         import inspect
