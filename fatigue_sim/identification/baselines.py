@@ -369,9 +369,9 @@ def gauss_newton_least_squares(terms: Callable[[np.ndarray], tuple[float, np.nda
 
 def _scipy_trf() -> tuple[Any, ...] | None:
     """scipy's trust-region reflective solver and the helpers ``least_squares`` prepares its
-    arguments with, if their signatures are those :func:`_trf_direct` was written against
-    (written against scipy 1.17; a test checks the steps against ``least_squares``); else
-    None (then ``least_squares`` itself is called)."""
+    arguments with, if their signatures are scipy 1.17's, which :func:`_trf_direct` was
+    written against (a test checks its steps against ``least_squares``); else None (then
+    ``least_squares`` itself is called)."""
     try:
         import importlib
         import inspect
