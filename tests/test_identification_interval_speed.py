@@ -109,7 +109,8 @@ def _terms_log(obj):
 @pytest.mark.parametrize("x0", [(1.0, 0.25, 0.45), (2.2, 0.05, 0.1), (0.5, 0.3, 0.6)])
 def test_direct_trf_takes_least_squares_steps_exactly(obj, x0):
     """The same points evaluated, the same result fields, bit for bit."""
-    assert BL._TRF is not None  # this scipy has the trf signature the direct call needs
+    if BL._TRF is None:
+        pytest.skip("this scipy's trf has another signature: least_squares itself is called")
     b = check_bounds(None, obj)
     lo, hi = b[:, 0], b[:, 1]
     x0 = np.array(x0)
