@@ -76,17 +76,89 @@ class Interval:
 _UNLIMITED = 2**62  # the interval computations have no evaluation budget, only a count
 
 
+class IntervalCounter(EvaluationCounter):
+    """:class:`EvaluationCounter` of the interval computations, with a lean single-point path.
+
+    The interval computations make thousands of sequential single-point Gauss–Newton calls
+    (Levenberg–Marquardt and trust-region steps). For one point, :meth:`gauss_newton` calls
+    :meth:`ReplayObjective.normal_equations_point` (the same kernel, the same numbers) and does
+    the counter's bookkeeping inline, and it replays a point only once: a point evaluated
+    before (bit for bit: minima whose covariance is computed again, descents that revisit a
+    point) returns the stored terms. Every call is counted (1 + D evaluations) whether it was
+    replayed or not, so the counts are those of one replay per call.
+    """
+
+    def __init__(self, obj: ReplayObjective) -> None:
+        super().__init__(lambda X: obj.sse(X, paper=False)[:, 0], _UNLIMITED,
+                         residuals=obj.raw_residuals, gauss_newton=obj.normal_equations,
+                         keep_history=False)
+        self._obj = obj
+        self._seen: dict[bytes, tuple[float, np.ndarray, np.ndarray]] = {}
+        self._rss: dict[bytes, float] = {}  # evaluate()'s RSS by point
+        self.n_replayed = 0  # single-point Gauss-Newton calls actually replayed
+        self.n_rows_replayed = 0  # rows of evaluate() actually replayed
+
+    def evaluate(self, X: Any) -> np.ndarray:
+        """RSS of a population (P, 3) as :meth:`EvaluationCounter.evaluate` (counts P), each
+        distinct point replayed once per counter: the segments of :func:`merge_basins`
+        between the same two minima are tested again in later passes (30–50 % of its rows on
+        gentle records). A row's RSS does not depend on the other rows of its population (the
+        kernel's arithmetic is per candidate), so the numbers are those of a full replay."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        if (self.callback is not None or self.stopped_by_callback or X.ndim != 2
+                or X.shape[1] != 3):
+            return super().evaluate(X)
+        self._reserve(X.shape[0])
+        keys = [x.tobytes() for x in X]
+        todo: dict[bytes, int] = {}
+        for i, k in enumerate(keys):
+            if k not in self._rss and k not in todo:
+                todo[k] = i
+        if todo:
+            rows = np.ascontiguousarray(X[list(todo.values())])
+            fr = np.asarray(self.fun(rows), dtype=float).reshape(-1)
+            if fr.shape[0] != rows.shape[0]:
+                raise ValueError(f"the objective returned {fr.shape[0]} values for "
+                                 f"{rows.shape[0]} points")
+            for k, v in zip(todo, fr.tolist()):
+                self._rss[k] = v
+            self.n_rows_replayed += len(todo)
+        f = np.array([self._rss[k] for k in keys])
+        self._record(X, f)
+        return f
+
+    __call__ = evaluate
+
+    def gauss_newton(self, X: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(f (P,), g (P, 3), A (P, 3, 3)) as :meth:`EvaluationCounter.gauss_newton`."""
+        X = np.asarray(X, dtype=float)
+        if X.shape != (1, 3) or self.stopped_by_callback or self.callback is not None:
+            return super().gauss_newton(X)
+        key = X.tobytes()
+        hit = self._seen.get(key)
+        if hit is None:
+            hit = self._obj.normal_equations_point(X[0])
+            self._seen[key] = hit
+            self.n_replayed += 1
+        f, g, A = hit
+        # EvaluationCounter._record's lean path (no history, no callback) for one point
+        self.n_evals += 4
+        self.n_batches += 1
+        if f < self.best_f:  # a NaN or inf RSS never is
+            self.best_f = f
+            self.best_x = np.array(X[0], dtype=float)
+        return np.array([f]), g[None, :].copy(), A[None, :, :].copy()
+
+
 def interval_counter(obj: ReplayObjective) -> EvaluationCounter:
     """The evaluation counter of the interval computations on ``obj``'s δ_sw channel.
 
     Its cost is the raw RSS (``sse(X, paper=False)[:, 0]``), its residuals the raw δ_sw
     residuals and its Gauss–Newton terms :meth:`ReplayObjective.normal_equations` (one replay
-    with forward-mode derivatives, counted 1 + 3 evaluations). ``best_x``/``best_f`` track the
-    lowest RSS seen by any computation on it.
+    with forward-mode derivatives, counted 1 + 3 evaluations; see :class:`IntervalCounter`).
+    ``best_x``/``best_f`` track the lowest RSS seen by any computation on it.
     """
-    return EvaluationCounter(lambda X: obj.sse(X, paper=False)[:, 0], _UNLIMITED,
-                             residuals=obj.raw_residuals, gauss_newton=obj.normal_equations,
-                             keep_history=False)
+    return IntervalCounter(obj)
 
 
 def bounded_lm(terms: Callable[[np.ndarray], tuple[float, np.ndarray, np.ndarray]],
@@ -218,6 +290,10 @@ class _Profile:
             M[j, i] = 1.0
             M[self.dep, i] = -self.a[j] / self.a[self.dep]
         self.M = M
+        # scalars of theta() and the box for _terms' lean path
+        self._af = (float(self.a[self.free[0]]), float(self.a[self.free[1]]))
+        self._ad = float(self.a[self.dep])
+        self._box = tuple((float(bounds[j, 0]), float(bounds[j, 1])) for j in range(3))
 
     def theta(self, cval: float, z: np.ndarray) -> np.ndarray:
         """θ with the free coordinates z and g(θ) = cval."""
@@ -248,9 +324,19 @@ class _Profile:
         return bool(np.all(lo < hi))
 
     def _terms(self, cval: float, z: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-        th = self.theta(cval, z)
-        th = np.clip(th, self.bounds[:, 0], self.bounds[:, 1])  # rounding of the dependent one
-        f, g, A = self.c.gauss_newton(th[None, :])
+        # θ = theta(cval, z) clipped to the box (the rounding of the dependent coordinate), in
+        # float arithmetic: the same operations in the same order as theta()'s numpy scalars
+        # (Python's sum starts at 0) and np.clip's max-then-min, so the same bits
+        z0, z1 = float(z[0]), float(z[1])
+        af0, af1 = self._af
+        rest = 0 + af0 * z0
+        rest = rest + af1 * z1
+        th = [0.0, 0.0, 0.0]
+        th[self.free[0]] = z0
+        th[self.free[1]] = z1
+        th[self.dep] = (cval - rest) / self._ad
+        X = np.array([[min(max(t, lo), hi) for t, (lo, hi) in zip(th, self._box)]])
+        f, g, A = self.c.gauss_newton(X)
         M = self.M
         return float(f[0]), M.T @ g[0], M.T @ A[0] @ M
 
@@ -272,7 +358,10 @@ class _Profile:
         # B = A + S: the Gauss-Newton matrix plus a structured secant estimate S of the
         # residual-curvature term Σ r ∇²r (PSB update from the exact gradients), which the
         # Gauss-Newton step misses on a large-residual, weakly curved profile
+        # (S is kept as an array for the matrix product and as its four entries; the update
+        # below is S's elementwise numpy expression written per entry: the same bits)
         S = np.zeros((2, 2))
+        S00 = S01 = S10 = S11 = 0.0
         mu = 1e-4
         for _ in range(40):
             g0, g1 = float(g[0]), float(g[1])
@@ -280,10 +369,10 @@ class _Profile:
             free1 = not ((z[1] <= lo[1] and g1 > 0) or (z[1] >= hi[1] and g1 < 0))
             if not (free0 or free1):
                 break
-            B = A + S
-            a00 = float(B[0, 0]) + mu * (float(A[0, 0]) + 1e-300)
-            a11 = float(B[1, 1]) + mu * (float(A[1, 1]) + 1e-300)
-            a01 = float(B[0, 1])
+            A00, A11 = float(A[0, 0]), float(A[1, 1])
+            a00 = (A00 + S00) + mu * (A00 + 1e-300)  # B = A + S, damped
+            a11 = (A11 + S11) + mu * (A11 + 1e-300)
+            a01 = float(A[0, 1]) + S01
             if free0 and free1:
                 det = a00 * a11 - a01 * a01
                 if not (det > 0 and a00 > 0 and math.isfinite(det)):
@@ -311,8 +400,16 @@ class _Profile:
             ss = float(st @ st)
             if ss > 0 and math.isfinite(ft):
                 rr = (gt - g) - At @ st - S @ st
-                S = S + (np.outer(rr, st) + np.outer(st, rr)) / ss \
-                    - float(rr @ st) * np.outer(st, st) / (ss * ss)
+                # S + (rr stᵀ + st rrᵀ)/ss − (rrᵀst) st stᵀ/ss², entry by entry
+                dd = float(rr @ st)
+                q = ss * ss
+                r0, r1 = float(rr[0]), float(rr[1])
+                t0, t1 = float(st[0]), float(st[1])
+                S00 = (S00 + (r0 * t0 + t0 * r0) / ss) - (dd * (t0 * t0)) / q
+                S01, S10 = ((S01 + (r0 * t1 + t0 * r1) / ss) - (dd * (t0 * t1)) / q,
+                            (S10 + (r1 * t0 + t1 * r0) / ss) - (dd * (t1 * t0)) / q)
+                S11 = (S11 + (r1 * t1 + t1 * r1) / ss) - (dd * (t1 * t1)) / q
+                S = np.array([[S00, S01], [S10, S11]])
             if ft < f:
                 done = f - ft <= rtol * f
                 z, f, g, A = zt, ft, gt, At
@@ -742,5 +839,6 @@ def bootstrap_intervals(estimate: Callable[[Any], np.ndarray], simulate_like: Ca
     return out, reps
 
 
-__all__ = ["QUANTITIES", "Interval", "bootstrap_intervals", "calibrated_cutoffs", "ml_refine",
-           "profile_intervals", "wald_covariance", "wald_intervals", "whiteness"]
+__all__ = ["QUANTITIES", "Interval", "IntervalCounter", "bootstrap_intervals",
+           "calibrated_cutoffs", "ml_refine", "profile_intervals", "wald_covariance",
+           "wald_intervals", "whiteness"]
