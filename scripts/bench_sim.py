@@ -97,12 +97,15 @@ def child(args: argparse.Namespace) -> dict[str, Any]:
 
     # one episode: the default path, a forced one-thread launch and a forced all-thread launch,
     # interleaved so that all three see the same host
-    single: dict[str, list[float]] = {"default": [], "one_thread": [], "all_threads": []}
+    # "one_thread_again" is the one-thread path once more: the A/A control, whose paired ratio
+    # is the host's noise (a p90 above 1 there is scheduling, not the code)
+    single: dict[str, list[float]] = {"default": [], "one_thread": [], "all_threads": [],
+                                      "one_thread_again": []}
     single_cpu: dict[str, list[float]] = {k: [] for k in single}
     for i in range(args.single_repeats):
         for mode in single:
             K.PARALLEL_MIN_STEPS = {"default": default_min, "one_thread": 10**15,
-                                    "all_threads": 1}[mode]
+                                    "all_threads": 1, "one_thread_again": 10**15}[mode]
             t, c = time.perf_counter(), time.process_time()
             simulate(road, veh, drivers[i % len(drivers)], duration=args.duration, seed=i)
             single[mode].append(time.perf_counter() - t)
@@ -112,6 +115,7 @@ def child(args: argparse.Namespace) -> dict[str, Any]:
     # paired ratios (run i of each mode saw the same host): their median and 90th percentile
     pair = [a / b for a, b in zip(single["default"], single["one_thread"])]
     pair_all = [a / b for a, b in zip(single["all_threads"], single["one_thread"])]
+    pair_aa = [a / b for a, b in zip(single["one_thread_again"], single["one_thread"])]
 
     seeds = list(range(args.episodes))
     wall, cpu = [], []
@@ -137,6 +141,8 @@ def child(args: argparse.Namespace) -> dict[str, Any]:
         "single_ratio_p90": float(np.percentile(pair, 90)),
         "single_all_threads_ratio": statistics.median(pair_all),
         "single_all_threads_ratio_p90": float(np.percentile(pair_all, 90)),
+        "single_aa_ratio_median": statistics.median(pair_aa),
+        "single_aa_ratio_p90": float(np.percentile(pair_aa, 90)),
         "batch_wall_s": statistics.median(wall), "batch_cpu_s": statistics.median(cpu),
         "batch_steps_per_s": steps / statistics.median(wall),
         "batch_steps_per_cpu_s": steps / statistics.median(cpu),
@@ -188,7 +194,8 @@ def report(r: dict[str, Any]) -> None:
     print(f"  {r['layer']:9s} ({r['threads']} threads, {host}, load {r['load']:.1f}): one episode "
           f"{r['single_s'] * 1e3:6.2f} ms = {r['single_ratio_median']:.2f} x one thread "
           f"(p90 {r['single_ratio_p90']:.2f}; forced {r['threads']} threads "
-          f"{r['single_all_threads_ratio']:.2f} x, p90 {r['single_all_threads_ratio_p90']:.2f});"
+          f"{r['single_all_threads_ratio']:.2f} x, p90 {r['single_all_threads_ratio_p90']:.2f}; "
+          f"A/A one thread against itself p90 {r['single_aa_ratio_p90']:.2f});"
           f" batch {r['batch_steps_per_s'] / 1e6:5.2f} M "
           f"steps/s, {r['batch_steps_per_cpu_s'] / 1e6:5.2f} M per CPU-s (limit "
           f"{r['limit_steps_per_core_s'] / 1e6:.0f} M)", flush=True)

@@ -48,17 +48,20 @@ def table(sim: dict[str, Any], env: dict[str, Any]) -> str:
     lines.append("")
     lines.append("`simulate()`, paper road, 60 s at 100 Hz: one episode (its time against the "
                  "one-thread time and against a forced team of every thread, paired in the same "
-                 "run) and a batch:")
+                 "run; \"A/A\" is the one-thread path against itself, the host's noise: one "
+                 "episode runs the serial kernel on every layer, so the first ratio's p90 above "
+                 "the A/A one is what the code adds) and a batch:")
     lines.append("")
-    lines.append("| layer | host | one episode | vs one thread (p90) | forced team (p90) | "
-                 "batch | per CPU-s | arithmetic limit per core |")
-    lines.append("|---|---|---|---|---|---|---|---|")
+    lines.append("| layer | host | one episode | vs one thread (p90) | A/A (p90) | "
+                 "forced team (p90) | batch | per CPU-s | arithmetic limit per core |")
+    lines.append("|---|---|---|---|---|---|---|---|---|")
     for r in sim["rows"]:
         host = "busy" if r["busy_jobs"] else "as is"
         lines.append(
             f"| {r['layer']} ({r['threads']} thr) | {host} (load {r['load']:.1f}) | "
             f"{r['single_s'] * 1e3:.2f} ms | {r['single_ratio_median']:.2f} × "
-            f"({r['single_ratio_p90']:.2f}) | {r['single_all_threads_ratio']:.2f} × "
+            f"({r['single_ratio_p90']:.2f}) | {r['single_aa_ratio_median']:.2f} × "
+            f"({r['single_aa_ratio_p90']:.2f}) | {r['single_all_threads_ratio']:.2f} × "
             f"({r['single_all_threads_ratio_p90']:.2f}) | {r['episodes']} episodes: "
             f"{_m(r['batch_steps_per_s'])} steps/s "
             f"| {_m(r['batch_steps_per_cpu_s'])} | {_m(r['limit_steps_per_core_s'])} "
