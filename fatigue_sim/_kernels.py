@@ -29,7 +29,9 @@ from typing import Any
 
 import numba
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from . import linear
 
@@ -312,21 +314,64 @@ def project_many(RX, RY, RTX, RTY, RK, off, n, ds, x, y, s_guess, s_out, lat_out
         lat_out[k] = lat
 
 
+PREVIEW_CHUNK = 64
+"""Preview points evaluated per pass of :func:`preview_row`'s vector loop (its stack scratch)."""
+
+
+@intrinsic
+def stack_scratch(typingctx, size):
+    """A 1-D float64 array of ``size`` (a literal int) elements on the caller's stack.
+
+    Its memory is an ``alloca`` in the entry block of the compiled function, which LLVM knows
+    no argument can point to: a loop that gathers from the caller's arrays and stores only into
+    this scratch has no possible aliasing, so the loop vectoriser can use gather instructions
+    (a store into an argument array blocks it: LLVM cannot bound the gathered addresses for a
+    run-time overlap check). Uninitialised; valid until the compiled function returns (never
+    return it). No allocation, so usable in ``_nrt=False`` kernels.
+    """
+    if not isinstance(size, types.IntegerLiteral) or size.literal_value < 1:
+        return None
+    n = size.literal_value
+    arrty = types.Array(types.float64, 1, "C")
+
+    def codegen(context, builder, sig, args):
+        elt = context.get_data_type(types.float64)
+        ptr = cgutils.alloca_once(builder, elt, size=n)
+        ary = context.make_array(arrty)(context, builder)
+        intp = context.get_value_type(types.intp)
+        itemsize = context.get_abi_sizeof(elt)
+        context.populate_array(ary, data=ptr, shape=cgutils.pack_array(builder, [intp(n)]),
+                               strides=cgutils.pack_array(builder, [intp(itemsize)]),
+                               itemsize=intp(itemsize), meminfo=None)
+        return ary._getvalue()
+
+    return arrty(size), codegen
+
+
 @njit(**_INLINE)
 def preview_row(RX, RY, RTX, RTY, off, n, ds, s, u, dtau, M, cx, cy, tx, ty, out, b, o0):
     """out[b, o0 + j] = P(j * dtau) for j = 0..M: the whole preview profile in one frame.
 
     Bit for bit ``preview_point(..., s, u, j * dtau, cx, cy, tx, ty)``. When every point lies
-    inside the knot table (the usual case) the loop has no branches, so it pipelines: about
-    3.5x faster per point than the general path, which goes through ``road_eval``.
+    inside the knot table (the usual case) the points are computed in passes of
+    :data:`PREVIEW_CHUNK` into a stack scratch (:func:`stack_scratch`): that loop has no
+    branches and no store that could alias the knot arrays, so LLVM vectorises it with gather
+    loads (the same IEEE operations per point, lane by lane: the same bits); a second loop
+    copies the scratch into ``out`` (converting to its dtype). The general path (a point
+    before the start or beyond the end of the table) goes through ``road_eval``.
     """
     inv = 1.0 / ds
     if s > 0.0 and (s + u * (M * dtau)) * inv < n - 1:
-        for jj in range(M + 1):
-            q = (s + u * (jj * dtau)) * inv
-            i = int(q)
-            x, y = hermite_xy(RX, RY, RTX, RTY, off + i, q - i, ds)
-            out[b, o0 + jj] = (y - cy) * tx - (x - cx) * ty
+        buf = stack_scratch(PREVIEW_CHUNK)
+        for j0 in range(0, M + 1, PREVIEW_CHUNK):
+            m = min(PREVIEW_CHUNK, M + 1 - j0)
+            for k in range(m):
+                q = (s + u * ((j0 + k) * dtau)) * inv
+                i = int(q)
+                x, y = hermite_xy(RX, RY, RTX, RTY, off + i, q - i, ds)
+                buf[k] = (y - cy) * tx - (x - cx) * ty
+            for k in range(m):
+                out[b, o0 + j0 + k] = buf[k]
         return
     for jj in range(M + 1):
         out[b, o0 + jj] = preview_point(RX, RY, RTX, RTY, off, n, ds, s, u, jj * dtau,
