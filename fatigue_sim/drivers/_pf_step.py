@@ -1,46 +1,86 @@
-"""Numba kernel of the preview-follower acting from observations (DESIGN.md §3.3 steps 2-5).
+"""Numba kernels of the preview-follower acting from observations (DESIGN.md §3.3 steps 2-5).
 
-It calls the functions of :mod:`fatigue_sim._kernels` exactly as ``closed_loop_kernel`` does:
-``profile_fp`` on the observed preview profile (the same Catmull-Rom arithmetic as
+They call the functions of :mod:`fatigue_sim._kernels` exactly as ``closed_loop_kernel`` does:
+the Catmull-Rom of ``profile_fp`` on the observed preview profile (the arithmetic of
 ``preview_fp``), then ``driver_step`` (command with the driver's own vehicle model, delay over
 the command history, exact lag, disturbance) with the lag factors of ``driver_lag``.
+
+The observation may be float32 (the envs' default) or float64: each entry the driver uses is
+converted to float64 when it is read (exactly), so the numbers are those of a float64 copy of
+the observation, without making one.
 """
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
 from numba import njit
 
 from .. import _kernels as K
+from .protocol import OBS_PREVIEW, OBS_SPEED, OBS_Y, OBS_YDDOT, OBS_YDOT
 
 K.drop_stale_cache(__file__, K.__file__)
 
 # allocates nothing: compiled without numba's runtime, it keeps no reference counts on the rows
 # it hands to the inlined helpers (see fatigue_sim._kernels._NO_NRT)
 _JIT = {"cache": True, "nogil": True, "_nrt": False}
+_INLINE = {"cache": True, "nogil": True, "inline": "always"}
+
+
+@njit(**_INLINE)
+def obs_fp(obs, Tp, dtau):
+    """f_p [m] from an observation row: ``_kernels.profile_fp(obs[7:], Tp, dtau)`` on the
+    preview entries converted to float64 (the same operations, so the same bits as on a
+    float64 copy of the row)."""
+    q = Tp / dtau
+    j = int(q)
+    t = q - j
+    o = OBS_PREVIEW + j
+    return K.catmull_rom(np.float64(obs[o - 1]), np.float64(obs[o]), np.float64(obs[o + 1]),
+                         np.float64(obs[o + 2]), t)
 
 
 @njit(**_JIT)
-def pf_act(OBS, DP, PV, dtau, dt, HIST, KK, DELTA, YSTAR, Z, OUT_DSW, OUT_CMD, OUT_NOISE):
-    """One decision per row b: OBS[b] = (y, ẏ, ÿ, ψ_e, r, u, δ_prev, P_0..P_M).
+def first_nonfinite_row(OBS):
+    """Index of the first row of OBS (2-D) with a NaN or infinite entry, or -1 if none."""
+    for b in range(OBS.shape[0]):
+        bad = False
+        for j in range(OBS.shape[1]):
+            bad |= not math.isfinite(OBS[b, j])
+        if bad:
+            return b
+    return -1
+
+
+@njit(**_JIT)
+def pf_act(OBS, DP, PV, dtau, dt, HIST, KK, DELTA, YSTAR, ZBUF, ZPOS, draw, OUT_DSW, OUT_CMD,
+           OUT_NOISE):
+    """One decision per row b: OBS[b] = (y, ẏ, ÿ, ψ_e, r, u, δ_prev, P_0..P_M), float32/64.
 
     DP[b]: packed driver parameters; PV[b]: the driver's vehicle model; HIST[b, :]: command
     history (c_j for j < KK[b]); DELTA[b]: lag state; YSTAR[b]: the correction form's previous
-    ÿ* (NaN at the start); Z[b]: this step's standard normal. Writes the applied steering, the
-    steering before the disturbance and the disturbance [rad]; advances KK.
+    ÿ* (NaN at the start). With ``draw`` the step's standard normal of row b is
+    ZBUF[b, ZPOS[b]] (ZPOS advances; the caller refills rows at the end of their block),
+    else 0. Writes the applied steering, the steering before the disturbance and the
+    disturbance [rad]; advances KK.
     """
     for b in range(OBS.shape[0]):
         obs = OBS[b]
         dp = DP[b]
-        y = obs[0]
-        ydot = obs[1]
-        yddot = obs[2]
-        u = obs[5]
-        P = obs[7:]
-        fp = K.profile_fp(P, dp[K.DRV_TP], dtau)
+        y = np.float64(obs[OBS_Y])
+        ydot = np.float64(obs[OBS_YDOT])
+        yddot = np.float64(obs[OBS_YDDOT])
+        u = np.float64(obs[OBS_SPEED])
+        fp = obs_fp(obs, dp[K.DRV_TP], dtau)
+        z = 0.0
+        if draw:
+            z = ZBUF[b, ZPOS[b]]
+            ZPOS[b] += 1
         alpha, d = K.driver_lag(dp, dt)
         k = KK[b]
         dsw, delta, noise, ys = K.driver_step(dp, PV[b], fp, y, ydot, yddot, u, YSTAR[b],
-                                              HIST[b], k, DELTA[b], alpha, d, Z[b], dt)
+                                              HIST[b], k, DELTA[b], alpha, d, z, dt)
         YSTAR[b] = ys
         DELTA[b] = delta
         OUT_CMD[b] = delta

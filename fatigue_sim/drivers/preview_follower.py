@@ -27,7 +27,7 @@ from .. import _kernels as K
 from .. import linear
 from .._validate import check_choice, check_scalar
 from ..vehicle import VehicleParams
-from ._pf_step import pf_act
+from ._pf_step import first_nonfinite_row, pf_act
 from .protocol import BaseDriver
 
 FORMS = ("neural", "correction")
@@ -166,6 +166,10 @@ class PreviewFollowerDriver(BaseDriver):
     # ---- driver protocol (acting from observations) --------------------------------------------
     _NOISE_BLOCK = 256
     _HIST_START = 1024
+    # row strides of HIST and ZBUF that are not a multiple of 4 KiB: the kernel reads one entry
+    # per row at the same column, and with a power-of-two stride every row maps to the same
+    # few cache sets (measured: pf_act 64-70 against 72-92 ns per row in a driven env loop)
+    _ROW_PAD = 8
 
     def _on_bind(self) -> None:
         lay = self.layout
@@ -188,11 +192,11 @@ class PreviewFollowerDriver(BaseDriver):
         rows = self._rt.rows
         rows["DP"] = np.zeros((n, K.N_DRV))
         rows["PV"] = np.zeros((n, K.N_VEH))
-        rows["HIST"] = np.zeros((n, self._HIST_START))
+        rows["HIST"] = np.zeros((n, self._HIST_START + self._ROW_PAD))
         rows["K"] = np.zeros(n, dtype=np.int64)
         rows["DELTA"] = np.zeros(n)
         rows["YSTAR"] = np.full(n, np.nan)
-        rows["ZBUF"] = np.zeros((n, self._NOISE_BLOCK))
+        rows["ZBUF"] = np.zeros((n, self._NOISE_BLOCK + self._ROW_PAD))
         rows["ZPOS"] = np.full(n, self._NOISE_BLOCK, dtype=np.int64)
         rows["RNG"] = [None] * n
         rows["OUT"] = np.zeros((3, n))
@@ -212,32 +216,44 @@ class PreviewFollowerDriver(BaseDriver):
                 rows["RNG"][i] = np.random.default_rng(s)
                 rows["ZPOS"][i] = self._NOISE_BLOCK
 
-    def _normals(self, n: int) -> np.ndarray:
-        """This step's standard normal per row (each row's own generator, in step order)."""
+    def _checked_obs(self, obs: np.ndarray) -> np.ndarray:
+        """A float32 or float64 batch as it is (C-contiguous; other dtypes as float64), or
+        ValueError if an entry is NaN or infinite: the kernel reads the entries it uses as
+        float64, which gives the numbers of a float64 copy without making one, and the
+        finiteness pass is compiled (before any row state changes)."""
+        if obs.dtype != np.float32 and obs.dtype != np.float64:
+            obs = obs.astype(np.float64)
+        obs = np.ascontiguousarray(obs)
+        if first_nonfinite_row(obs) >= 0:
+            raise ValueError("obs must be finite")
+        return obs
+
+    def _refill_normals(self) -> None:
+        """Refill the noise block of every row that has used its block up (each row's own
+        generator, in step order); the kernel takes row b's normal at ZBUF[b, ZPOS[b]]."""
         rows = self._rt.rows
         pos = rows["ZPOS"]
         buf = rows["ZBUF"]
         for b in np.flatnonzero(pos >= self._NOISE_BLOCK):
-            buf[b] = rows["RNG"][b].standard_normal(self._NOISE_BLOCK)
+            rows["RNG"][b].standard_normal(out=buf[b, : self._NOISE_BLOCK])
             pos[b] = 0
-        z = buf[np.arange(n), pos]
-        pos += 1
-        return z
 
     def _steer(self, obs: np.ndarray) -> np.ndarray:
         rows = self._rt.rows
         n = obs.shape[0]
         hist = rows["HIST"]
         if int(rows["K"].max()) >= hist.shape[1]:
-            grown = np.zeros((n, 2 * hist.shape[1]))
+            grown = np.zeros((n, 2 * hist.shape[1] + self._ROW_PAD))
             grown[:, : hist.shape[1]] = hist
             rows["HIST"] = hist = grown
-        noisy = rows["DP"][:, K.DRV_NOISE] > 0.0
-        z = self._normals(n) if noisy.any() else np.zeros(n)
+        draw = bool((rows["DP"][:, K.DRV_NOISE] > 0.0).any())
+        if draw:
+            self._refill_normals()
         out = rows["OUT"]
         lay = self.layout
         pf_act(obs, rows["DP"], rows["PV"], lay.preview.dtau, lay.step_period, hist, rows["K"],
-               rows["DELTA"], rows["YSTAR"], z, out[0], out[1], out[2])
+               rows["DELTA"], rows["YSTAR"], rows["ZBUF"], rows["ZPOS"], draw, out[0], out[1],
+               out[2])
         self._rt.last_delta_cmd = out[1].copy()
         self._rt.last_noise = out[2].copy()
         return out[0].copy()

@@ -177,7 +177,8 @@ class BaseDriver:
 
     Subclasses implement ``_init_rows(n, seeds)`` (state for n rows),
     ``_reset_rows(idx, seeds)`` (restart some rows) and ``_steer(obs) -> delta_sw`` (steering-
-    wheel angle [rad] per row from float64 observations of shape (n, obs_dim)). They may set
+    wheel angle [rad] per row from finite observations of shape (n, obs_dim), float64 unless
+    the subclass's ``_checked_obs`` passes float32 through). They may set
     ``self._rt.last_delta_cmd`` / ``last_noise`` (the steering before the disturbance and the
     disturbance itself) for :func:`fatigue_sim.rollout` records.
     """
@@ -301,13 +302,19 @@ class BaseDriver:
         o = np.asarray(obs)
         if o.ndim != 2 or o.shape[1] != lay.obs_dim:
             raise ValueError(f"obs must have shape (n, {lay.obs_dim}), got {o.shape}")
-        o = np.ascontiguousarray(o, dtype=np.float64)
-        if not np.all(np.isfinite(o)):
-            raise ValueError("obs must be finite")
+        o = self._checked_obs(o)
         self._ensure_rows(o.shape[0])
         dsw = self._steer(o)
         self._rt.last_steering = dsw
         return lay.to_action(dsw)[:, None]
+
+    def _checked_obs(self, obs: np.ndarray) -> np.ndarray:
+        """The (n, obs_dim) batch as ``_steer`` takes it: a C-contiguous float64 copy, or
+        ValueError if an entry is NaN or infinite (before any row state changes)."""
+        o = np.ascontiguousarray(obs, dtype=np.float64)
+        if not np.all(np.isfinite(o)):
+            raise ValueError("obs must be finite")
+        return o
 
     @property
     def last_delta_cmd(self) -> np.ndarray:
