@@ -1,0 +1,137 @@
+"""The vector env's fast paths give the reference numbers bit for bit.
+
+* ``_kernels.preview_row`` (vectorised through a stack scratch) equals ``preview_point`` point
+  by point for rows inside the table, near both ends (the general path), longer than one scratch
+  pass, and written into float32 and float64 outputs at an offset.
+* The preview-follower acting on float32 observations (no float64 copy, entries converted as
+  read) gives the actions, commands and disturbances of acting on a float64 copy; a bad
+  observation raises before any row state changes (the noise stream is not consumed).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numba import njit
+
+from fatigue_sim import DriverParams, PreviewFollowerDriver, PreviewGrid, Road
+from fatigue_sim import _kernels as K
+from fatigue_sim.drivers._pf_step import first_nonfinite_row, obs_fp
+from fatigue_sim.envs import LaneFollowingVectorEnv
+
+
+@njit(cache=False, nogil=True, _nrt=False)
+def _rows_no_nrt(RX, RY, RTX, RTY, n, ds, s, u, dtau, M, FR, out, o0):
+    """preview_row as the env kernels compile it (no reference counting, one loop over rows)."""
+    for b in range(s.shape[0]):
+        K.preview_row(RX, RY, RTX, RTY, 0, n, ds, s[b], u[b], dtau, M, FR[b, 0], FR[b, 1],
+                      FR[b, 2], FR[b, 3], out, b, o0)
+
+
+def _reference(road, s, u, dtau, M, FR):
+    RX, RY, RTX, RTY = road.table[:4]
+    ref = np.empty((s.size, M + 1))
+    for b in range(s.size):
+        for j in range(M + 1):
+            ref[b, j] = K.preview_point(RX, RY, RTX, RTY, 0, road.n_knots, road.ds, s[b], u[b],
+                                        j * dtau, FR[b, 0], FR[b, 1], FR[b, 2], FR[b, 3])
+    return ref
+
+
+@pytest.mark.parametrize(("dtau", "horizon"), [(0.05, 3.0), (0.02, 3.0), (0.1, 0.4)])
+def test_preview_row_scratch_path_is_bit_identical(dtau, horizon):
+    road = Road.preset("large_curvature", seed=2)
+    grid = PreviewGrid(dtau=dtau, horizon=horizon)
+    M = grid.M  # 60, 150 (three scratch passes), 4
+    assert (M + 1 > K.PREVIEW_CHUNK) == (dtau == 0.02)
+    rng = np.random.default_rng(1)
+    far = 40.0 * horizon
+    # inside the table, near the start, across the end (general path) and beyond both ends
+    s = np.concatenate((rng.uniform(0.5, road.length - far, 300),
+                        rng.uniform(-5.0, 2.0, 20), road.length - rng.uniform(0.0, far, 40),
+                        [0.0, 1e-9, road.length, road.length + 3.0]))
+    u = rng.uniform(1.0, 40.0, s.size)
+    RX, RY, RTX, RTY = (np.ascontiguousarray(a) for a in road.table[:4])
+    FR = np.array([K.road_frame(RX, RY, RTX, RTY, 0, road.n_knots, road.ds, x) for x in s])
+    ref = _reference(road, s, u, dtau, M, FR)
+    for dtype, o0 in ((np.float64, 0), (np.float64, 7), (np.float32, 7)):
+        out = np.full((s.size, o0 + M + 1), np.nan, dtype=dtype)
+        _rows_no_nrt(RX, RY, RTX, RTY, road.n_knots, road.ds, s, u, dtau, M, FR, out, o0)
+        assert out[:, o0:].tobytes() == ref.astype(dtype).tobytes()
+        assert np.isnan(out[:, :o0]).all()  # nothing written before the offset
+
+
+def test_obs_fp_equals_profile_fp_of_a_float64_copy():
+    rng = np.random.default_rng(3)
+    grid = PreviewGrid()
+    obs32 = rng.normal(0.0, 3.0, (50, 7 + grid.M + 1)).astype(np.float32)
+    obs64 = obs32.astype(np.float64)
+    for tp in np.linspace(grid.tp_range[0], grid.tp_range[1], 37):
+        for b in range(obs32.shape[0]):
+            ref = K.profile_fp(obs64[b, 7:], tp, grid.dtau)
+            assert obs_fp(obs32[b], tp, grid.dtau) == ref
+            assert obs_fp(obs64[b], tp, grid.dtau) == ref
+
+
+def test_first_nonfinite_row():
+    a = np.zeros((5, 68), dtype=np.float32)
+    assert first_nonfinite_row(a) == -1
+    a[3, 60] = np.inf
+    a[4, 0] = np.nan
+    assert first_nonfinite_row(a) == 3
+    assert first_nonfinite_row(a[4:].astype(np.float64)) == 0
+
+
+def _drive(dtype_cast, form):
+    """Actions, commands and noises of a noisy preview-follower over 300 steps (past the
+    256-sample noise block) with autoresets, fed observations cast by ``dtype_cast``."""
+    n = 6
+    env = LaneFollowingVectorEnv(num_envs=n, duration=2.0, road_seed=None)
+    drv = PreviewFollowerDriver(DriverParams(1.2, 0.15, 0.25, 0.01), form=form,
+                                blend=0.5).bind(env)
+    obs, _ = env.reset(seed=4)
+    drv.reset(seed=9, num_envs=n)
+    out = []
+    done = np.zeros(n, dtype=bool)
+    for _ in range(300):
+        if done.any():
+            drv.reset_rows(done)
+        a = drv.act_batch(dtype_cast(obs))
+        out.append(np.concatenate((a[:, 0].astype(np.float64), drv.last_delta_cmd,
+                                   drv.last_noise)))
+        obs, _, term, trunc, _ = env.step(a)
+        done = term | trunc
+    return np.array(out)
+
+
+@pytest.mark.parametrize("form", ["neural", "correction"])
+def test_preview_follower_on_float32_obs_equals_float64_copy(form):
+    a32 = _drive(lambda o: o, form)  # the env's float32 observation as it is
+    a64 = _drive(lambda o: o.astype(np.float64), form)
+    assert a32.tobytes() == a64.tobytes()
+    afortran = _drive(lambda o: np.asfortranarray(o), form)  # non-C-contiguous input
+    assert afortran.tobytes() == a32.tobytes()
+    assert np.abs(a32[:, 12:]).max() > 0.0  # the disturbance is on
+
+
+def test_bad_obs_raises_before_the_state_changes():
+    env = LaneFollowingVectorEnv(num_envs=3, duration=2.0, road_seed=0)
+    drv = PreviewFollowerDriver(DriverParams(1.2, 0.15, 0.25, 0.01)).bind(env)
+    obs, _ = env.reset(seed=0)
+    ref = PreviewFollowerDriver(DriverParams(1.2, 0.15, 0.25, 0.01)).bind(env)
+    drv.reset(seed=1, num_envs=3)
+    ref.reset(seed=1, num_envs=3)
+    first = drv.act_batch(obs)
+    assert first.tobytes() == ref.act_batch(obs).tobytes()
+    for bad in (np.nan, np.inf, -np.inf):
+        o = obs.copy()
+        o[2, 30] = bad
+        with pytest.raises(ValueError, match="finite"):
+            drv.act_batch(o)
+    # the failed calls consumed no normal and stored no command: both drivers agree on
+    assert drv.act_batch(obs).tobytes() == ref.act_batch(obs).tobytes()
+    assert drv.last_noise.tobytes() == ref.last_noise.tobytes()
+    # other dtypes are taken as float64
+    assert drv.act_batch(obs.astype(np.float16).astype(np.float64)).shape == (3, 1)
+    with pytest.raises(ValueError, match="finite"):
+        drv.act_batch(np.full((3, obs.shape[1]), np.nan, dtype=np.float16))
