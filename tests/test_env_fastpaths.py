@@ -135,3 +135,58 @@ def test_bad_obs_raises_before_the_state_changes():
     assert drv.act_batch(obs.astype(np.float16).astype(np.float64)).shape == (3, 1)
     with pytest.raises(ValueError, match="finite"):
         drv.act_batch(np.full((3, obs.shape[1]), np.nan, dtype=np.float16))
+
+
+def test_speed_pool_shares_copies_and_rebuilds():
+    from fatigue_sim.envs.core import SpeedPool
+
+    L = 50
+    pool = SpeedPool(4, L)
+    shared = np.linspace(10.0, 20.0, L)
+    shared.setflags(write=False)  # as road_speed_steps' cached profiles
+    pool.set_row(0, shared)
+    pool.set_row(1, shared)
+    assert pool.size == L and pool.UI[0, 0] == pool.UI[1, 0]  # stored once
+    pool.set_row(2, 13.5)
+    pool.set_row(3, 13.5)
+    assert pool.size == L + 1 and tuple(pool.UI[2]) == (L, 0)  # a constant: one entry
+    user = np.linspace(5.0, 6.0, L)
+    pool.set_row(3, user)
+    user[:] = 99.0  # the row keeps the values it was given
+    np.testing.assert_array_equal(pool.row(3), np.linspace(5.0, 6.0, L))
+    rng = np.random.default_rng(0)
+    expect = {0: shared.copy(), 1: shared.copy(), 2: np.full(L, 13.5),
+              3: np.linspace(5.0, 6.0, L)}
+    for _ in range(500):  # many resets with fresh profiles: rebuilds keep every row's values
+        b = int(rng.integers(4))
+        if rng.random() < 0.5:
+            v = float(rng.uniform(5.0, 30.0))
+            pool.set_row(b, v)
+            expect[b] = np.full(L, v)
+        else:
+            arr = rng.uniform(5.0, 30.0, L)
+            pool.set_row(b, arr)
+            expect[b] = arr.copy()
+        for r, e in expect.items():
+            assert pool.row(r).tobytes() == e.tobytes()
+    assert pool.data.size <= 16 * L  # bounded by a few times what the rows use
+    with pytest.raises(ValueError, match="entries"):
+        pool.set_row(0, np.ones(L + 1))
+
+
+def test_env_rows_read_their_speeds_from_the_pool():
+    per_env = [{"speed": None}, {"speed": 14.0}, {"speed": np.linspace(10.0, 20.0, 30)},
+               {"speed": (15.0, 30.0)}]
+    venv = LaneFollowingVectorEnv(num_envs=4, per_env=per_env, duration=0.5, road_seed=0,
+                                  dtype="float64")
+    venv.reset(seed=1)
+    for _ in range(120):  # several episodes each: resets reuse and rebuild the pool
+        _, _, _, _, info = venv.step(np.zeros((4, 1)))
+        core = venv._core
+        for b in range(4):
+            u = core.speeds.row(b)
+            k = int(core.IST[b, 0])
+            assert info["u"][b] == u[k]
+    assert venv._core.speeds.row(1)[0] == 14.0
+    assert np.all(venv._core.speeds.row(2)[29:] == 20.0)  # held at the last value
+    assert venv._core.speeds.row(2).size == 51

@@ -7,7 +7,10 @@ compiled inline, see :func:`fatigue_sim._kernels.drop_stale_cache`) in exactly t
 ``closed_loop_kernel`` (DESIGN.md §3.3), with the agent's action in place of the driver model.
 Roads are concatenated into one set of knot arrays ``RX, RY, RTX, RTY, RK, RS`` (x, y, unit
 tangent, curvature, section code), passed as separate contiguous arrays: slicing rows of a 2-D
-table inside the loops costs reference counting on every call.
+table inside the loops costs reference counting on every call. Speeds u(t_k) come from one pool
+``UP`` (row b reads ``UP[UI[b, 0] + k * UI[b, 1]]``, :func:`speed_at`): rows on the same road
+profile share one copy, a constant speed is one entry with stride 0, and a reset copies nothing
+(:class:`fatigue_sim.envs.core.SpeedPool`).
 One row of the state arrays is one environment; the single env is the one-row case of the same
 code, so a vector env's sub-env and a single env agree bit for bit.
 
@@ -19,6 +22,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 from .. import _kernels as K
@@ -49,14 +53,21 @@ N_INFO = len(INFO_KEYS)
 
 
 @njit(**_INLINE)
-def _sense(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST):
+def speed_at(UP, UI, b, k):
+    """u(t_k) [m/s] of row b: ``UP[UI[b, 0] + k * UI[b, 1]]`` (the speed pool of
+    :class:`fatigue_sim.envs.core.SpeedPool`; stride 0 for a constant speed)."""
+    return UP[np.uint64(UI[b, 0] + k * UI[b, 1])]  # >= 0 by construction
+
+
+@njit(**_INLINE)
+def _sense(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, UP, UI, ST, IST):
     """Step 1 of §3.3 at t_k: project onto the road (guess ST[S]), lateral velocity, a_y."""
     off = RI[b, 0]
     n = RI[b, 1]
     ds = RF[b, 0]
     s, lat, tx, ty, cx, cy = K.project(RX, RY, RTX, RTY, RK, off, n,
                                        ds, ST[b, S_X], ST[b, S_Y], ST[b, S_S])
-    u = U[b, IST[b, I_K]]
+    u = speed_at(UP, UI, b, IST[b, I_K])
     c = ST[b, S_C]
     sn = ST[b, S_SN]
     v = ST[b, S_V]
@@ -81,11 +92,11 @@ def _clip(x, lo, hi):
 
 
 @njit(**_INLINE)
-def _observe(b, RX, RY, RTX, RTY, RK, RS, RI, RF, U, ST, IST, CFG, LO, HI, OBS,
+def _observe(b, RX, RY, RTX, RTY, RK, RS, RI, RF, UP, UI, ST, IST, CFG, LO, HI, OBS,
              INFO):
     """Write the observation (clipped to its bounds) and the true state of row b."""
-    observe_at(b, RX, RY, RTX, RTY, RK, RS, RI, RF, U[b, IST[b, I_K]], ST, IST, CFG, LO, HI,
-               OBS, INFO)
+    observe_at(b, RX, RY, RTX, RTY, RK, RS, RI, RF, speed_at(UP, UI, b, IST[b, I_K]), ST, IST,
+               CFG, LO, HI, OBS, INFO)
 
 
 @njit(**_INLINE)
@@ -128,7 +139,7 @@ def observe_at(b, RX, RY, RTX, RTY, RK, RS, RI, RF, u, ST, IST, CFG, LO, HI, OBS
 
 
 @njit(**_INLINE)
-def _reset_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST, INIT, CFG, LO, HI,
+def _reset_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, UP, UI, ST, IST, INIT, CFG, LO, HI,
                OBS, INFO):
     """Initial state as closed_loop_kernel: on the road at s0, offset y0, heading error h0."""
     off = RI[b, 0]
@@ -149,12 +160,12 @@ def _reset_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST, INIT, CFG, L
     IST[b, I_K] = 0
     IST[b, I_STEPS] = 0
     IST[b, I_DIV] = 0
-    _sense(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST)
-    _observe(b, RX, RY, RTX, RTY, RK, RS, RI, RF, U, ST, IST, CFG, LO, HI, OBS, INFO)
+    _sense(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, UP, UI, ST, IST)
+    _observe(b, RX, RY, RTX, RTY, RK, RS, RI, RF, UP, UI, ST, IST, CFG, LO, HI, OBS, INFO)
 
 
 @njit(**_INLINE)
-def _step_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST, ACT, CFG, LO, HI, OBS,
+def _step_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, UP, UI, ST, IST, ACT, CFG, LO, HI, OBS,
               INFO, REW, TERM, TRUNC):
     """One environment step of row b: hold ACT[b] (steering-wheel angle, rad) for `repeat`
     physics steps (§3.3 steps 5-6 then 1), then observe; reward, termination, truncation."""
@@ -175,8 +186,8 @@ def _step_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST, ACT, CFG, LO,
     nsub = 0
     for _ in range(repeat):
         k = IST[b, I_K]
-        u = U[b, k]
-        u1 = U[b, k + 1]
+        u = speed_at(UP, UI, b, k)
+        u1 = speed_at(UP, UI, b, k + 1)
         um = 0.5 * (u + u1)
         if um != ST[b, S_UM]:
             e = K.half_step_map(vp, um, dt)
@@ -209,7 +220,7 @@ def _step_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST, ACT, CFG, LO,
         ST[b, S_R] = rn
         ST[b, S_DSW] = dsw
         IST[b, I_K] = k + 1
-        _sense(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST)
+        _sense(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, UP, UI, ST, IST)
         lat = ST[b, S_LAT]
         if not (math.isfinite(lat) and math.isfinite(ST[b, S_S]) and math.isfinite(ST[b, S_YD])
                 and math.isfinite(ST[b, S_YDD])):
@@ -225,7 +236,7 @@ def _step_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST, ACT, CFG, LO,
                 or cos_he < CFG[CFG_COS_MAX_HE]):
             term = True
             break
-        if ST[b, S_S] + U[b, k + 1] * horizon >= length:
+        if ST[b, S_S] + u1 * horizon >= length:
             trunc = True
             break
     IST[b, I_STEPS] += 1
@@ -236,26 +247,26 @@ def _step_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST, ACT, CFG, LO,
     REW[b] = CFG[CFG_ALIVE] - CFG[CFG_W_OFFSET] * mean_y - CFG[CFG_W_RATE] * rate * rate
     TERM[b] = term
     TRUNC[b] = trunc
-    _observe(b, RX, RY, RTX, RTY, RK, RS, RI, RF, U, ST, IST, CFG, LO, HI, OBS, INFO)
+    _observe(b, RX, RY, RTX, RTY, RK, RS, RI, RF, UP, UI, ST, IST, CFG, LO, HI, OBS, INFO)
 
 
 @njit(**_NO_NRT)
-def reset_rows(rows, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST, INIT, CFG, LO, HI,
+def reset_rows(rows, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, UP, UI, ST, IST, INIT, CFG, LO, HI,
                OBS, INFO):
     """Initialise the rows listed in ``rows``."""
     for i in range(rows.shape[0]):
-        _reset_row(rows[i], RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST, INIT, CFG, LO, HI,
-                   OBS, INFO)
+        _reset_row(rows[i], RX, RY, RTX, RTY, RK, RS, RI, RF, VP, UP, UI, ST, IST, INIT, CFG, LO,
+                   HI, OBS, INFO)
 
 
 @njit(**_NO_NRT)
-def step_range(lo, hi, active, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST, ACT, CFG, LO,
-               HI, OBS, INFO, REW, TERM, TRUNC):
+def step_range(lo, hi, active, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, UP, UI, ST, IST, ACT, CFG,
+               LO, HI, OBS, INFO, REW, TERM, TRUNC):
     """Step the rows lo..hi-1 with ``active[b]``: the single env (0, 1), a vector env's rows or
     a chunk of them (the kernel releases the GIL and never enters numba's threading layer, so
     chunks run in threads on any layer)."""
     for b in range(lo, hi):
         if active[b]:
-            _step_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, U, ST, IST, ACT, CFG, LO, HI, OBS,
-                      INFO, REW, TERM, TRUNC)
+            _step_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, VP, UP, UI, ST, IST, ACT, CFG, LO, HI,
+                      OBS, INFO, REW, TERM, TRUNC)
 

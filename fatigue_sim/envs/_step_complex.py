@@ -14,7 +14,8 @@ with the previous steering held (its actual forward speed, lateral velocity and 
 plant), advanced with RK4 substeps from the step's lowest speed (the tyre relay's dyadic
 substeps for MB), and the station guess moved by ``next_station``. The observed speed and the
 preview profile use the car's *actual* forward speed, as the driver of ``simulate_complex``
-senses it; ``U`` holds the reference speeds the speed controller follows.
+senses it; the speed pool ``UP, UI`` (:func:`fatigue_sim.envs._step.speed_at`) holds the
+reference speeds the speed controller follows.
 
 The row loops allocate the RK4 workspaces (and ``rk4_step`` its relay buffer), so unlike the
 linear kernels they are compiled with numba's runtime; they still release the GIL.
@@ -45,14 +46,14 @@ NZ_MAX = CK.N_STATE_MB + 1
 
 
 @njit(**_INLINE)
-def _du_ref(U, b, k, n_phys, dt):
+def _du_ref(UP, UI, b, k, n_phys, dt):
     """Reference acceleration on [t_k, t_k+1) (the last interval's beyond the end)."""
     kk = k if k < n_phys else n_phys - 1
-    return (U[b, kk + 1] - U[b, kk]) / dt
+    return (S.speed_at(UP, UI, b, kk + 1) - S.speed_at(UP, UI, b, kk)) / dt
 
 
 @njit(**_INLINE)
-def _sense(b, RX, RY, RTX, RTY, RK, RI, RF, U, ST, IST, CFG, PC, ZC, XINFO, z, f):
+def _sense(b, RX, RY, RTX, RTY, RK, RI, RF, UP, UI, ST, IST, CFG, PC, ZC, XINFO, z, f):
     """Step 1 at t_k: pose, body velocities, projection (guess ST[S]), ẏ and the plant's a_y
     with the previous steering held. Returns the car's forward speed u [m/s]."""
     off = RI[b, 0]
@@ -81,17 +82,18 @@ def _sense(b, RX, RY, RTX, RTY, RK, RI, RF, U, ST, IST, CFG, PC, ZC, XINFO, z, f
     ST[b, S.S_CY] = cy
     ST[b, S.S_YD] = u * sin_he + v * cos_he
     n_phys = int(CFG[S.CFG_MAX_STEPS]) * int(CFG[S.CFG_REPEAT])
-    CK.adapter_dynamics(z, ST[b, S.S_DSW], U[b, k], _du_ref(U, b, k, n_phys, CFG[S.CFG_DT]), P,
+    uk = S.speed_at(UP, UI, b, k)
+    CK.adapter_dynamics(z, ST[b, S.S_DSW], uk, _du_ref(UP, UI, b, k, n_phys, CFG[S.CFG_DT]), P,
                         f)
     ST[b, S.S_YDD] = CK.lateral_acceleration(z, f, P)
     XINFO[b, 0] = z[2]
     XINFO[b, 1] = CK.roll_angle(z, P)
-    XINFO[b, 2] = U[b, k]
+    XINFO[b, 2] = uk
     return u
 
 
 @njit(**_JIT)
-def _reset_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, U, ST, IST, INIT, CFG, LO, HI, OBS, INFO,
+def _reset_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, UP, UI, ST, IST, INIT, CFG, LO, HI, OBS, INFO,
                PC, ZC, ZC0, XINFO, f):
     """Initial state as closed_loop_complex_kernel: the trimmed car moved rigidly onto the road
     at s0 with offset y0 and heading error h0 (K.initial_pose is that motion)."""
@@ -113,13 +115,13 @@ def _reset_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, U, ST, IST, INIT, CFG, LO, H
     IST[b, S.I_K] = 0
     IST[b, S.I_STEPS] = 0
     IST[b, S.I_DIV] = 0
-    u = _sense(b, RX, RY, RTX, RTY, RK, RI, RF, U, ST, IST, CFG, PC, ZC, XINFO, z, f)
+    u = _sense(b, RX, RY, RTX, RTY, RK, RI, RF, UP, UI, ST, IST, CFG, PC, ZC, XINFO, z, f)
     S.observe_at(b, RX, RY, RTX, RTY, RK, RS, RI, RF, u, ST, IST, CFG, LO, HI, OBS, INFO)
 
 
 @njit(**_JIT)
-def _step_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, U, ST, IST, ACT, CFG, LO, HI, OBS, INFO, REW,
-              TERM, TRUNC, PC, SPIN, ZC, XINFO, u_floor, f, k1, k2, k3, k4, zt):
+def _step_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, UP, UI, ST, IST, ACT, CFG, LO, HI, OBS, INFO,
+              REW, TERM, TRUNC, PC, SPIN, ZC, XINFO, u_floor, f, k1, k2, k3, k4, zt):
     """One environment step of a complex row: hold ACT[b] for `repeat` physics steps (advance
     the plant, then sense), then observe; reward, termination, truncation as the linear rows,
     and termination when the car's speed falls below ``u_floor`` (simulate_complex freezes the
@@ -148,8 +150,10 @@ def _step_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, U, ST, IST, ACT, CFG, LO, HI,
         X = ST[b, S.S_X]
         Y = ST[b, S.S_Y]
         # substeps from this step's lowest speed (the stiffness grows as 1/u)
-        nsub = CK.substeps_at(spin, 0.95 * min(u, U[b, k], U[b, k + 1]), dt)
-        CK.rk4_step(z, dsw, U[b, k], U[b, k + 1], dt, nsub, P, k1, k2, k3, k4, zt)
+        uk = S.speed_at(UP, UI, b, k)
+        uk1 = S.speed_at(UP, UI, b, k + 1)
+        nsub = CK.substeps_at(spin, 0.95 * min(u, uk, uk1), dt)
+        CK.rk4_step(z, dsw, uk, uk1, dt, nsub, P, k1, k2, k3, k4, zt)
         finite = True
         for i in range(nz):
             if not math.isfinite(z[i]):
@@ -163,7 +167,7 @@ def _step_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, U, ST, IST, ACT, CFG, LO, HI,
                                       ST[b, S.S_TX], ST[b, S.S_TY])
         ST[b, S.S_DSW] = dsw
         IST[b, S.I_K] = k + 1
-        u = _sense(b, RX, RY, RTX, RTY, RK, RI, RF, U, ST, IST, CFG, PC, ZC, XINFO, z, f)
+        u = _sense(b, RX, RY, RTX, RTY, RK, RI, RF, UP, UI, ST, IST, CFG, PC, ZC, XINFO, z, f)
         lat = ST[b, S.S_LAT]
         if not (math.isfinite(lat) and math.isfinite(ST[b, S.S_S])
                 and math.isfinite(ST[b, S.S_YD]) and math.isfinite(ST[b, S.S_YDD])):
@@ -194,18 +198,18 @@ def _step_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, U, ST, IST, ACT, CFG, LO, HI,
 
 
 @njit(**_JIT)
-def reset_rows(rows, RX, RY, RTX, RTY, RK, RS, RI, RF, U, ST, IST, INIT, CFG, LO, HI, OBS, INFO,
-               PC, ZC, ZC0, XINFO):
+def reset_rows(rows, RX, RY, RTX, RTY, RK, RS, RI, RF, UP, UI, ST, IST, INIT, CFG, LO, HI, OBS,
+               INFO, PC, ZC, ZC0, XINFO):
     """Initialise the complex rows listed in ``rows``."""
     f = np.empty(ZC.shape[1])
     for i in range(rows.shape[0]):
-        _reset_row(rows[i], RX, RY, RTX, RTY, RK, RS, RI, RF, U, ST, IST, INIT, CFG, LO, HI,
+        _reset_row(rows[i], RX, RY, RTX, RTY, RK, RS, RI, RF, UP, UI, ST, IST, INIT, CFG, LO, HI,
                    OBS, INFO, PC, ZC, ZC0, XINFO, f)
 
 
 @njit(**_JIT)
-def step_range(lo, hi, active, RX, RY, RTX, RTY, RK, RS, RI, RF, U, ST, IST, ACT, CFG, LO, HI,
-               OBS, INFO, REW, TERM, TRUNC, PC, SPIN, ZC, XINFO, u_floor):
+def step_range(lo, hi, active, RX, RY, RTX, RTY, RK, RS, RI, RF, UP, UI, ST, IST, ACT, CFG, LO,
+               HI, OBS, INFO, REW, TERM, TRUNC, PC, SPIN, ZC, XINFO, u_floor):
     """Step the complex rows lo..hi-1 with ``active[b]`` (releases the GIL; chunks of rows run
     in threads as the linear kernel's)."""
     nz = ZC.shape[1]
@@ -217,7 +221,7 @@ def step_range(lo, hi, active, RX, RY, RTX, RTY, RK, RS, RI, RF, U, ST, IST, ACT
     zt = np.empty(nz)
     for b in range(lo, hi):
         if active[b]:
-            _step_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, U, ST, IST, ACT, CFG, LO, HI, OBS,
+            _step_row(b, RX, RY, RTX, RTY, RK, RS, RI, RF, UP, UI, ST, IST, ACT, CFG, LO, HI, OBS,
                       INFO, REW, TERM, TRUNC, PC, SPIN, ZC, XINFO, u_floor, f, k1, k2, k3, k4,
                       zt)
 

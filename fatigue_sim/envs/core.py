@@ -81,6 +81,86 @@ class RoadPool:
         return len(self.roads)
 
 
+class SpeedPool:
+    """The rows' speed profiles u(t_k), k = 0..length-1, in one float64 table ``data``.
+
+    Row b reads u(t_k) at ``data[UI[b, 0] + k * UI[b, 1]]`` (:func:`._step.speed_at`): a
+    profile is ``length`` entries with stride 1, a constant speed one entry with stride 0.
+    Read-only arrays (the cached road profiles of :func:`road_speed_steps`) are stored once and
+    shared by every row that drives them (kept alive, keyed by identity), constants once per
+    value; any other array is copied. So a reset copies nothing in the usual case, and the
+    kernels read a few shared profiles instead of one 48-kB row per sub-env. When the table is
+    full it is rebuilt with the profiles the rows still use (at least twice their size), so
+    its size stays within a few times what the rows use.
+    """
+
+    def __init__(self, n_rows: int, length: int) -> None:
+        self.length = int(length)
+        self.UI = np.zeros((n_rows, 2), dtype=np.int64)
+        self.data = np.zeros(max(4 * self.length, 64))
+        self.size = 0
+        self._entries: dict[Any, tuple[int, int, Any]] = {}  # key -> (offset, size, kept object)
+        self._row_key: list[Any] = [None] * n_rows
+        self._uid = itertools.count()
+
+    def set_row(self, b: int, U: float | np.ndarray) -> None:
+        """Row b drives ``U``: a float [m/s] or an array of ``length`` speeds."""
+        if isinstance(U, float):
+            key: Any = ("c", U.hex())
+            values = np.array([U])
+            stride = 0
+        else:
+            values = np.ascontiguousarray(U, dtype=np.float64)
+            if values.shape != (self.length,):
+                raise ValueError(f"a speed profile must have {self.length} entries, got "
+                                 f"shape {values.shape}")
+            key = ("a", id(U)) if not U.flags.writeable else ("u", next(self._uid))
+            stride = 1
+        entry = self._entries.get(key)
+        if entry is None:
+            self._row_key[b] = None  # this row's old profile is no longer needed
+            off = self._append(values)
+            entry = (off, values.size, U if key[0] == "a" else None)
+            self._entries[key] = entry
+        self._row_key[b] = key
+        self.UI[b, 0] = entry[0]
+        self.UI[b, 1] = stride
+
+    def _append(self, values: np.ndarray) -> int:
+        m = values.size
+        if self.size + m > self.data.size:
+            self._rebuild(m)
+        off = self.size
+        self.data[off: off + m] = values
+        self.size += m
+        return off
+
+    def _rebuild(self, extra: int) -> None:
+        """A new table holding the profiles some row uses, with room for ``extra`` more."""
+        live = {k for k in self._row_key if k is not None}
+        used = sum(self._entries[k][1] for k in live)
+        cap = max(self.data.size, 2 * (used + extra), 64)
+        data = np.zeros(cap)
+        entries: dict[Any, tuple[int, int, Any]] = {}
+        pos = 0
+        for k in live:
+            off, m, keep = self._entries[k]
+            data[pos: pos + m] = self.data[off: off + m]
+            entries[k] = (pos, m, keep)
+            pos += m
+        for b, k in enumerate(self._row_key):
+            if k is not None:
+                self.UI[b, 0] = entries[k][0]
+        self.data = data  # a new array: kernels already running keep the old one
+        self.size = pos
+        self._entries = entries
+
+    def row(self, b: int) -> np.ndarray:
+        """u(t_k), k = 0..length-1, of row b (a copy)."""
+        off, stride = self.UI[b]
+        return self.data[off + np.arange(self.length) * stride]
+
+
 class EnvCore:
     """State of n environments as arrays over rows, stepped by the kernels of :mod:`._step`."""
 
@@ -91,7 +171,7 @@ class EnvCore:
         self.RI = np.zeros((n, 2), dtype=np.int64)
         self.RF = np.ones((n, 2))
         self.VP = np.zeros((n, 7))
-        self.U = np.zeros((n, settings.n_phys + 1))
+        self.speeds = SpeedPool(n, settings.n_phys + 1)
         self.ST = np.zeros((n, S.N_ST))
         self.IST = np.zeros((n, S.N_IST), dtype=np.int64)
         self.INIT = np.zeros((n, 3))
@@ -182,7 +262,7 @@ class EnvCore:
                 self.XINFO[b] = 0.0
             if self.scenarios[b] is None or self.scenarios[b].vehicle is not veh:
                 self.VP[b] = veh.packed()
-        self.U[b] = U
+        self.speeds.set_row(b, U)
         self.INIT[b] = (sc.s0, sc.y0, sc.heading0)
         self.scenarios[b] = sc
 
@@ -193,13 +273,13 @@ class EnvCore:
             cx = self.CX[rows]
             lin = rows[~cx]
             if cx.any():
-                SC.reset_rows(rows[cx], *self.pool.table, self.RI, self.RF, self.U, self.ST,
-                              self.IST, self.INIT, self.CFG, self.LO, self.HI, self.OBS,
+                SC.reset_rows(rows[cx], *self.pool.table, self.RI, self.RF, *self.speeds_args(),
+                              self.ST, self.IST, self.INIT, self.CFG, self.LO, self.HI, self.OBS,
                               self.INFO, self.PC, self.ZC, self.ZC0, self.XINFO)
             if not lin.size:
                 return
-        S.reset_rows(lin, *self.pool.table, self.RI, self.RF, self.VP, self.U, self.ST, self.IST,
-                     self.INIT, self.CFG, self.LO, self.HI, self.OBS, self.INFO)
+        S.reset_rows(lin, *self.pool.table, self.RI, self.RF, self.VP, *self.speeds_args(),
+                     self.ST, self.IST, self.INIT, self.CFG, self.LO, self.HI, self.OBS, self.INFO)
 
     def step(self, live: np.ndarray, threads: int) -> None:
         """Step the live rows in ``threads`` chunks (the calling thread runs the first; the
@@ -230,15 +310,20 @@ class EnvCore:
         for f in futs:
             f.result()
 
+    def speeds_args(self) -> tuple[np.ndarray, np.ndarray]:
+        """(UP, UI): the speed pool as the kernels take it."""
+        return self.speeds.data, self.speeds.UI
+
     def args(self) -> tuple[Any, ...]:
-        return (*self.pool.table, self.RI, self.RF, self.VP, self.U, self.ST, self.IST, self.ACT,
-                self.CFG, self.LO, self.HI, self.OBS, self.INFO, self.REW, self.TERM, self.TRUNC)
+        return (*self.pool.table, self.RI, self.RF, self.VP, *self.speeds_args(), self.ST,
+                self.IST, self.ACT, self.CFG, self.LO, self.HI, self.OBS, self.INFO, self.REW,
+                self.TERM, self.TRUNC)
 
     def complex_args(self) -> tuple[Any, ...]:
         """The arguments after (lo, hi, active) of :func:`_step_complex.step_range`."""
-        return (*self.pool.table, self.RI, self.RF, self.U, self.ST, self.IST, self.ACT,
-                self.CFG, self.LO, self.HI, self.OBS, self.INFO, self.REW, self.TERM, self.TRUNC,
-                self.PC, self.SPIN, self.ZC, self.XINFO, SPEED_FLOOR)
+        return (*self.pool.table, self.RI, self.RF, *self.speeds_args(), self.ST, self.IST,
+                self.ACT, self.CFG, self.LO, self.HI, self.OBS, self.INFO, self.REW, self.TERM,
+                self.TRUNC, self.PC, self.SPIN, self.ZC, self.XINFO, SPEED_FLOOR)
 
     def kernel_and_args(self, b: int) -> tuple[Any, tuple[Any, ...]]:
         """(step kernel, its arguments after (lo, hi, active)) for row b's plant."""
@@ -265,4 +350,4 @@ class _SharedThreads:
 _THREADS = _SharedThreads()
 
 
-__all__ = ["EnvCore", "RoadPool", "road_speed_steps"]
+__all__ = ["EnvCore", "RoadPool", "SpeedPool", "road_speed_steps"]
