@@ -190,3 +190,29 @@ def test_env_rows_read_their_speeds_from_the_pool():
     assert venv._core.speeds.row(1)[0] == 14.0
     assert np.all(venv._core.speeds.row(2)[29:] == 20.0)  # held at the last value
     assert venv._core.speeds.row(2).size == 51
+
+
+def test_cached_driver_terms_follow_parameter_and_speed_changes():
+    """pf_act keeps the speed-dependent terms per row while u and the parameters stay; a change
+    of either (as a DriftingPolicy makes every step) recomputes them: the actions equal those
+    of a driver whose cache is cleared before every step."""
+    n = 4
+    env = LaneFollowingVectorEnv(num_envs=n, duration=3.0, road_seed=None, dtype="float64")
+    cached = PreviewFollowerDriver(DriverParams(1.2, 0.15, 0.25, 0.0)).bind(env)
+    fresh = PreviewFollowerDriver(DriverParams(1.2, 0.15, 0.25, 0.0)).bind(env)
+    obs, _ = env.reset(seed=2)
+    cached.reset(seed=0, num_envs=n)
+    fresh.reset(seed=0, num_envs=n)
+    rng = np.random.default_rng(5)
+    for k in range(250):
+        if k % 7 == 3:  # drift the parameters of some rows, as DriftingPolicy does
+            rows = rng.random(n) < 0.5
+            tp = rng.uniform(0.8, 1.6, n)
+            for d in (cached, fresh):
+                d._rt.rows["DP"][rows, 0] = tp[rows]
+        if fresh.num_rows:
+            fresh._rt.rows["KEY"][:] = np.nan
+        a = cached.act_batch(obs)
+        assert a.tobytes() == fresh.act_batch(obs).tobytes()
+        assert cached.last_delta_cmd.tobytes() == fresh.last_delta_cmd.tobytes()
+        obs = env.step(a)[0]

@@ -53,16 +53,27 @@ def first_nonfinite_row(OBS):
     return -1
 
 
+N_CACHE = 7
+"""Columns of the per-row key of the cached speed-dependent terms: u, T_p, T_h, t_d, form,
+blend, u_min (NaN: nothing cached)."""
+N_TERMS = 6
+"""Columns of the cached terms: G_ay, w4, gain, T_c (``driver_terms``), α, d (``driver_lag``)."""
+
+
 @njit(**_JIT)
-def pf_act(OBS, DP, PV, dtau, dt, HIST, KK, DELTA, YSTAR, ZBUF, ZPOS, draw, OUT_DSW, OUT_CMD,
-           OUT_NOISE):
+def pf_act(OBS, DP, PV, dtau, dt, HIST, KK, DELTA, YSTAR, ZBUF, ZPOS, draw, KEY, TERMS,
+           OUT_DSW, OUT_CMD, OUT_NOISE):
     """One decision per row b: OBS[b] = (y, ẏ, ÿ, ψ_e, r, u, δ_prev, P_0..P_M), float32/64.
 
     DP[b]: packed driver parameters; PV[b]: the driver's vehicle model; HIST[b, :]: command
     history (c_j for j < KK[b]); DELTA[b]: lag state; YSTAR[b]: the correction form's previous
     ÿ* (NaN at the start). With ``draw`` the step's standard normal of row b is
     ZBUF[b, ZPOS[b]] (ZPOS advances; the caller refills rows at the end of their block),
-    else 0. Writes the applied steering, the steering before the disturbance and the
+    else 0. The speed-dependent terms (``driver_terms``, ``driver_lag``) are kept in TERMS[b]
+    while the observed speed and the driver's parameters stay those in KEY[b] (the caller sets
+    KEY[b, 0] to NaN when PV[b] or dt changes): the same functions as ``driver_step``
+    (``command_from_terms`` then ``delay_lag_noise``, as ``closed_loop_kernel``), so the same
+    bits. Writes the applied steering, the steering before the disturbance and the
     disturbance [rad]; advances KK.
     """
     for b in range(OBS.shape[0]):
@@ -77,10 +88,30 @@ def pf_act(OBS, DP, PV, dtau, dt, HIST, KK, DELTA, YSTAR, ZBUF, ZPOS, draw, OUT_
         if draw:
             z = ZBUF[b, ZPOS[b]]
             ZPOS[b] += 1
-        alpha, d = K.driver_lag(dp, dt)
+        key = KEY[b]
+        tt = TERMS[b]
+        if not (key[0] == u and key[1] == dp[K.DRV_TP] and key[2] == dp[K.DRV_TH]
+                and key[3] == dp[K.DRV_TD] and key[4] == dp[K.DRV_FORM]
+                and key[5] == dp[K.DRV_BLEND] and key[6] == dp[K.DRV_UMIN]):
+            G, w4, gain, Tc = K.driver_terms(dp, PV[b], u)
+            alpha, d = K.driver_lag(dp, dt)
+            tt[0] = G
+            tt[1] = w4
+            tt[2] = gain
+            tt[3] = Tc
+            tt[4] = alpha
+            tt[5] = d
+            key[0] = u
+            key[1] = dp[K.DRV_TP]
+            key[2] = dp[K.DRV_TH]
+            key[3] = dp[K.DRV_TD]
+            key[4] = dp[K.DRV_FORM]
+            key[5] = dp[K.DRV_BLEND]
+            key[6] = dp[K.DRV_UMIN]
         k = KK[b]
-        dsw, delta, noise, ys = K.driver_step(dp, PV[b], fp, y, ydot, yddot, u, YSTAR[b],
-                                              HIST[b], k, DELTA[b], alpha, d, z, dt)
+        ck, ys = K.command_from_terms(dp, tt[0], tt[1], tt[2], tt[3], fp, y, ydot, yddot,
+                                      YSTAR[b], dt)
+        dsw, delta, noise = K.delay_lag_noise(dp, ck, HIST[b], k, DELTA[b], tt[4], tt[5], z)
         YSTAR[b] = ys
         DELTA[b] = delta
         OUT_CMD[b] = delta

@@ -27,7 +27,7 @@ from .. import _kernels as K
 from .. import linear
 from .._validate import check_choice, check_scalar
 from ..vehicle import VehicleParams
-from ._pf_step import first_nonfinite_row, pf_act
+from ._pf_step import N_CACHE, N_TERMS, first_nonfinite_row, pf_act
 from .protocol import BaseDriver
 
 FORMS = ("neural", "correction")
@@ -200,6 +200,8 @@ class PreviewFollowerDriver(BaseDriver):
         rows["ZPOS"] = np.full(n, self._NOISE_BLOCK, dtype=np.int64)
         rows["RNG"] = [None] * n
         rows["OUT"] = np.zeros((3, n))
+        rows["KEY"] = np.full((n, N_CACHE), np.nan)  # cached speed-dependent terms (pf_act)
+        rows["TERMS"] = np.zeros((n, N_TERMS))
         self._reset_rows(np.arange(n), seeds)
 
     def _reset_rows(self, idx: np.ndarray, seeds: list[Any] | None) -> None:
@@ -208,6 +210,7 @@ class PreviewFollowerDriver(BaseDriver):
         rows["K"][idx] = 0
         rows["DELTA"][idx] = 0.0
         rows["YSTAR"][idx] = np.nan
+        rows["KEY"][idx] = np.nan  # a new internal model: recompute the terms
         dp, pv = self._row_params(idx, seeds)
         rows["DP"][idx] = dp
         rows["PV"][idx] = pv
@@ -252,8 +255,8 @@ class PreviewFollowerDriver(BaseDriver):
         out = rows["OUT"]
         lay = self.layout
         pf_act(obs, rows["DP"], rows["PV"], lay.preview.dtau, lay.step_period, hist, rows["K"],
-               rows["DELTA"], rows["YSTAR"], rows["ZBUF"], rows["ZPOS"], draw, out[0], out[1],
-               out[2])
+               rows["DELTA"], rows["YSTAR"], rows["ZBUF"], rows["ZPOS"], draw, rows["KEY"],
+               rows["TERMS"], out[0], out[1], out[2])
         self._rt.last_delta_cmd = out[1].copy()
         self._rt.last_noise = out[2].copy()
         return out[0].copy()
