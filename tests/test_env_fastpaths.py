@@ -216,3 +216,22 @@ def test_cached_driver_terms_follow_parameter_and_speed_changes():
         assert a.tobytes() == fresh.act_batch(obs).tobytes()
         assert cached.last_delta_cmd.tobytes() == fresh.last_delta_cmd.tobytes()
         obs = env.step(a)[0]
+
+
+def test_returned_observations_and_info_are_never_written_again():
+    """The vector env hands out its output arrays without a copy and writes new ones next
+    step, so what a caller holds stays as it was (steps, autoresets, partial resets)."""
+    venv = LaneFollowingVectorEnv(num_envs=3, duration=0.3, road_seed=0)
+    obs, info = venv.reset(seed=0)
+    held = [(obs, obs.copy(), info["y"], info["y"].copy())]
+    rng = np.random.default_rng(0)
+    for k in range(80):  # several autoresets (30-step episodes)
+        if k == 40:
+            obs, info = venv.reset(options={"reset_mask": [True, False, False], "y0": 0.2})
+            assert obs[1].tobytes() == held[-1][1][1].tobytes()  # unmasked rows kept
+        else:
+            obs, _, _, _, info = venv.step(rng.uniform(-0.05, 0.05, (3, 1)))
+        held.append((obs, obs.copy(), info["y"], info["y"].copy()))
+        assert np.isfinite(obs).all() and np.isfinite(info["y"]).all()
+    for o, o_copy, y, y_copy in held:
+        assert o.tobytes() == o_copy.tobytes() and y.tobytes() == y_copy.tobytes()

@@ -15,7 +15,7 @@ One row of the state arrays is one environment; the single env is the one-row ca
 code, so a vector env's sub-env and a single env agree bit for bit.
 
 State columns (``ST``, float64) and integer state (``IST``) are listed below; ``CFG`` holds the
-scalar settings (see ``CFG_*``).
+scalar settings (see ``CFG_*``); ``INFO`` is (N_INFO, rows), one row per key of INFO_KEYS.
 """
 
 from __future__ import annotations
@@ -46,7 +46,8 @@ N_IST = 3
 (CFG_DT, CFG_DTAU, CFG_M, CFG_REPEAT, CFG_HALF_WIDTH, CFG_MAX_STEPS, CFG_W_OFFSET, CFG_W_RATE,
  CFG_RATE_REF, CFG_HORIZON, CFG_ALIVE, CFG_MAX_AY, CFG_COS_MAX_HE) = range(13)
 N_CFG = 13
-# INFO columns (true state after the step, float64)
+# INFO rows (true state after the step, float64): INFO[i, b] is key i of row b (one
+# contiguous array per key, so that a vector env's info needs no transposition)
 INFO_KEYS: tuple[str, ...] = ("t", "s", "u", "y", "ydot", "yddot", "heading_error", "X", "Y",
                               "psi", "v", "r", "section")
 N_INFO = len(INFO_KEYS)
@@ -123,19 +124,19 @@ def observe_at(b, RX, RY, RTX, RTY, RK, RS, RI, RF, u, ST, IST, CFG, LO, HI, OBS
     OBS[b, 6] = _clip(ST[b, S_DSW], LO[6], HI[6])
     K.preview_row(RX, RY, RTX, RTY, off, n, ds, s, u, CFG[CFG_DTAU], int(CFG[CFG_M]), cx, cy,
                   tx, ty, OBS, b, 7)
-    INFO[b, 0] = k * CFG[CFG_DT]
-    INFO[b, 1] = s
-    INFO[b, 2] = u
-    INFO[b, 3] = ST[b, S_LAT]
-    INFO[b, 4] = ST[b, S_YD]
-    INFO[b, 5] = ST[b, S_YDD]
-    INFO[b, 6] = head
-    INFO[b, 7] = ST[b, S_X]
-    INFO[b, 8] = ST[b, S_Y]
-    INFO[b, 9] = ST[b, S_PSI]
-    INFO[b, 10] = ST[b, S_V]
-    INFO[b, 11] = ST[b, S_R]
-    INFO[b, 12] = K.section_at(RS, off, n, ds, s)
+    INFO[0, b] = k * CFG[CFG_DT]
+    INFO[1, b] = s
+    INFO[2, b] = u
+    INFO[3, b] = ST[b, S_LAT]
+    INFO[4, b] = ST[b, S_YD]
+    INFO[5, b] = ST[b, S_YDD]
+    INFO[6, b] = head
+    INFO[7, b] = ST[b, S_X]
+    INFO[8, b] = ST[b, S_Y]
+    INFO[9, b] = ST[b, S_PSI]
+    INFO[10, b] = ST[b, S_V]
+    INFO[11, b] = ST[b, S_R]
+    INFO[12, b] = K.section_at(RS, off, n, ds, s)
 
 
 @njit(**_INLINE)

@@ -178,7 +178,7 @@ class EnvCore:
         self.CFG = settings.cfg_array()
         self.LO, self.HI = settings.bounds()
         self.OBS = np.zeros((n, settings.layout.obs_dim), dtype=settings.dtype)
-        self.INFO = np.zeros((n, S.N_INFO))
+        self.INFO = np.zeros((S.N_INFO, n))  # INFO[i, b]: key i of row b
         self.REW = np.zeros(n)
         self.TERM = np.zeros(n, dtype=np.bool_)
         self.TRUNC = np.zeros(n, dtype=np.bool_)

@@ -203,7 +203,7 @@ class LaneFollowingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._complex = False
         self._act = self._core.ACT
         self._obs = self._core.OBS[0]
-        self._info = self._core.INFO[0]
+        self._info = self._core.INFO[:, 0]
         self._rew = self._core.REW
         self._term = self._core.TERM
         self._trunc = self._core.TRUNC

@@ -132,8 +132,22 @@ class LaneFollowingVectorEnv(VectorEnv):
     def vehicles(self) -> tuple[VehicleParams | ComplexVehicle, ...]:
         return tuple(s.vehicle for s in self._core.scenarios if s is not None)
 
+    def _fresh_outputs(self, keep: bool) -> None:
+        """Give the core new OBS and INFO arrays before the kernels write them: the arrays
+        returned by the last step or reset are the caller's and are never written again, so
+        they are handed out without a copy. ``keep``: start from the current values (a partial
+        reset leaves the other rows as they are); else every row is written by the kernels
+        (each row is either reset or stepped)."""
+        core = self._core
+        if keep:
+            core.OBS = core.OBS.copy()
+            core.INFO = core.INFO.copy()
+        else:
+            core.OBS = np.empty_like(core.OBS)
+            core.INFO = np.empty_like(core.INFO)
+
     def _info_dict(self, extra: dict[str, Any] | None = None) -> dict[str, Any]:
-        block = self._core.INFO.T.copy()
+        block = self._core.INFO  # (N_INFO, n), not written again (_fresh_outputs)
         info: dict[str, Any] = dict(zip(INFO_KEYS, block))
         info["section"] = block[-1].astype(np.int8)
         for key in INFO_KEYS:
@@ -188,17 +202,18 @@ class LaneFollowingVectorEnv(VectorEnv):
                 self._rngs[b] = gym_seeding.np_random()[0]
             o = {**opts, **(per[b] if per is not None else {})}
             self._reset_one(int(b), o)
+        self._fresh_outputs(keep=True)
         self._core.reset_rows(rows)
         self._prev_done[rows] = False
         self._reset_done = True
         if self._history is not None:
             for b in rows:
-                self._history[b] = [np.append(self._core.INFO[b], 0.0)]
+                self._history[b] = [np.append(self._core.INFO[:, b], 0.0)]
         roads = np.empty(n, dtype=object)
         vehicles = np.empty(n, dtype=object)
         for b, sc in enumerate(self._core.scenarios):
             roads[b], vehicles[b] = sc.road, sc.vehicle
-        return self._core.OBS.copy(), self._info_dict({"road": roads, "vehicle": vehicles})
+        return self._core.OBS, self._info_dict({"road": roads, "vehicle": vehicles})
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                           dict[str, Any]]:
@@ -225,9 +240,10 @@ class LaneFollowingVectorEnv(VectorEnv):
         np.clip(a, -1.0, 1.0, out=act)
         act *= self.settings.max_steering
         reset_rows = np.flatnonzero(done) if any_done else _NO_ROWS
+        for b in reset_rows:
+            self._reset_one(int(b), None)
+        self._fresh_outputs(keep=False)  # every row is reset or stepped below
         if reset_rows.size:
-            for b in reset_rows:
-                self._reset_one(int(b), None)
             core.reset_rows(reset_rows)
         core.step(live, self.threads)
         if reset_rows.size:
@@ -237,12 +253,12 @@ class LaneFollowingVectorEnv(VectorEnv):
         self._prev_done = core.TERM | core.TRUNC
         if self._history is not None:
             for b in range(n):
-                row = np.append(core.INFO[b], core.ACT[b])
+                row = np.append(core.INFO[:, b], core.ACT[b])
                 if done[b]:
                     self._history[b] = [row]
                 else:
                     self._history[b].append(row)
-        return (core.OBS.copy(), core.REW.copy(), core.TERM.copy(), core.TRUNC.copy(),
+        return (core.OBS, core.REW.copy(), core.TERM.copy(), core.TRUNC.copy(),
                 self._info_dict())
 
     def render(self) -> tuple[np.ndarray, ...] | None:
