@@ -245,8 +245,11 @@ class EnvCore:
                     self.RI[i, 0] = self.pool.add(other.road)[0]
             del old
         off, nk, ds, length = self.pool.add(road)
-        self.RI[b] = (off, nk)
-        self.RF[b] = (ds, length)
+        RI, RF = self.RI, self.RF  # scalar stores: a tuple assignment to a row costs ~1 us
+        RI[b, 0] = off
+        RI[b, 1] = nk
+        RF[b, 0] = ds
+        RF[b, 1] = length
         if isinstance(veh, ComplexVehicle):
             cx = self._complex_arrays()
             if not cx[b] or self.scenarios[b] is None or self.scenarios[b].vehicle is not veh:
@@ -263,7 +266,10 @@ class EnvCore:
             if self.scenarios[b] is None or self.scenarios[b].vehicle is not veh:
                 self.VP[b] = veh.packed()
         self.speeds.set_row(b, U)
-        self.INIT[b] = (sc.s0, sc.y0, sc.heading0)
+        INIT = self.INIT
+        INIT[b, 0] = sc.s0
+        INIT[b, 1] = sc.y0
+        INIT[b, 2] = sc.heading0
         self.scenarios[b] = sc
 
     def reset_rows(self, rows: np.ndarray) -> None:
