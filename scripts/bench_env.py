@@ -96,6 +96,42 @@ def time_vector(env: Any, actions: list[np.ndarray] | Any) -> tuple[float, float
 STEPS_DRIVER = [200]  # steps of the driven vector run (set from --steps-vector)
 
 
+def preview_cost(venv: Any, repeats: int) -> dict[str, float]:
+    """Thread-CPU nanoseconds per preview point of ``_kernels.preview_row`` as the vector env's
+    kernel runs it (compiled without the numba runtime, one loop over the sub-envs, the env's
+    road tables and current states), the median of ``repeats`` timings of 20 calls."""
+    from numba import njit
+
+    from fatigue_sim import _kernels as K
+    from fatigue_sim.envs import _step as S
+
+    @njit(cache=False, nogil=True, _nrt=False)
+    def rows(RX, RY, RTX, RTY, RI, RF, ST, UNOW, dtau, M, out):
+        for b in range(ST.shape[0]):
+            K.preview_row(RX, RY, RTX, RTY, RI[b, 0], RI[b, 1], RF[b, 0], ST[b, S.S_S],
+                          UNOW[b], dtau, M, ST[b, S.S_CX], ST[b, S.S_CY], ST[b, S.S_TX],
+                          ST[b, S.S_TY], out, b, 7)
+
+    core = venv.unwrapped._core
+    RX, RY, RTX, RTY = core.pool.table[:4]
+    grid = venv.unwrapped.settings.preview
+    info = core.INFO if core.INFO.shape[0] == S.N_INFO else core.INFO.T  # (key, row); older
+    unow = np.ascontiguousarray(info[S.INFO_KEYS.index("u")])  # code kept (row, key)
+    out = np.zeros_like(core.OBS)
+    args = (RX, RY, RTX, RTY, core.RI, core.RF, core.ST, unow, grid.dtau, grid.M, out)
+    rows(*args)
+    ts = []
+    for _ in range(repeats):
+        t0 = time.thread_time()
+        for _ in range(20):
+            rows(*args)
+        ts.append((time.thread_time() - t0) / 20)
+    n, pts = core.ST.shape[0], grid.M + 1
+    t = statistics.median(ts)
+    return {"preview_ns_per_point": t / (n * pts) * 1e9, "preview_ns_per_row": t / n * 1e9,
+            "preview_points": pts}
+
+
 def throughput(args: argparse.Namespace) -> dict[str, Any]:
     import highway_env  # noqa: F401  (registers lane-keeping-v0)
 
@@ -178,6 +214,7 @@ def throughput(args: argparse.Namespace) -> dict[str, Any]:
     out["targets"] = {"single_vs_cartpole": 0.5, "single_vs_lane_keeping": 10.0,
                       "vector_vs_cartpole_vec": 0.25, "vector_vs_lane_keeping": 200.0,
                       "vector_paper_driver_vs_cartpole_vec": 0.25}
+    out["preview"] = preview_cost(ours_vec, max(5, args.repeats))
     out["load_after"] = os.getloadavg()
     for env in (ours, cart, lk):
         env.close()
@@ -281,6 +318,10 @@ def main(argv: list[str] | None = None) -> int:
             tgt = r["targets"].get(k)
             verdict = "" if tgt is None else (" PASS" if v >= tgt else " FAIL")
             print(f"  {k:30s} {v:10.3f}" + ("" if tgt is None else f"   (>= {tgt:g}){verdict}"))
+        pv = r["preview"]
+        print(f"preview profile in the vector env's kernel: {pv['preview_ns_per_point']:.2f} ns "
+              f"per point, {pv['preview_ns_per_row']:.0f} ns per sub-env step "
+              f"({pv['preview_points']} points; thread CPU time)")
         print(f"load average before/after: {r['load_before'][0]:.2f} / {r['load_after'][0]:.2f}")
     if args.json:
         with open(args.json, "w") as fh:
