@@ -166,10 +166,11 @@ class PreviewFollowerDriver(BaseDriver):
     # ---- driver protocol (acting from observations) --------------------------------------------
     _NOISE_BLOCK = 256
     _HIST_START = 1024
-    # row strides of HIST and ZBUF that are not a multiple of 4 KiB: the kernel reads one entry
-    # per row at the same column, and with a power-of-two stride every row maps to the same
-    # few cache sets (measured: pf_act 64-70 against 72-92 ns per row in a driven env loop)
-    _ROW_PAD = 8
+    # HIST[b, k] (command history) and ZBUF[b, j] (drawn normals) are stored step-major,
+    # (steps, rows) in memory, and used through their (rows, steps) views: one decision of all
+    # rows reads and writes entries k-d-1..k of every row's history and entry ZPOS[b] of its
+    # normals, which then lie in a few contiguous lines instead of one line and one 4-KiB page
+    # per row (pf_act in a driven 1024-env loop: 52 -> 21 ns per row).
 
     def _on_bind(self) -> None:
         lay = self.layout
@@ -192,11 +193,11 @@ class PreviewFollowerDriver(BaseDriver):
         rows = self._rt.rows
         rows["DP"] = np.zeros((n, K.N_DRV))
         rows["PV"] = np.zeros((n, K.N_VEH))
-        rows["HIST"] = np.zeros((n, self._HIST_START + self._ROW_PAD))
+        rows["HIST"] = np.zeros((self._HIST_START, n)).T  # step-major (see above)
         rows["K"] = np.zeros(n, dtype=np.int64)
         rows["DELTA"] = np.zeros(n)
         rows["YSTAR"] = np.full(n, np.nan)
-        rows["ZBUF"] = np.zeros((n, self._NOISE_BLOCK + self._ROW_PAD))
+        rows["ZBUF"] = np.zeros((self._NOISE_BLOCK, n)).T  # step-major as HIST
         rows["ZPOS"] = np.full(n, self._NOISE_BLOCK, dtype=np.int64)
         rows["RNG"] = [None] * n
         rows["OUT"] = np.zeros((3, n))
@@ -238,7 +239,7 @@ class PreviewFollowerDriver(BaseDriver):
         pos = rows["ZPOS"]
         buf = rows["ZBUF"]
         for b in np.flatnonzero(pos >= self._NOISE_BLOCK):
-            rows["RNG"][b].standard_normal(out=buf[b, : self._NOISE_BLOCK])
+            buf[b] = rows["RNG"][b].standard_normal(self._NOISE_BLOCK)
             pos[b] = 0
 
     def _steer(self, obs: np.ndarray) -> np.ndarray:
@@ -246,7 +247,7 @@ class PreviewFollowerDriver(BaseDriver):
         n = obs.shape[0]
         hist = rows["HIST"]
         if int(rows["K"].max()) >= hist.shape[1]:
-            grown = np.zeros((n, 2 * hist.shape[1] + self._ROW_PAD))
+            grown = np.zeros((2 * hist.shape[1], n)).T
             grown[:, : hist.shape[1]] = hist
             rows["HIST"] = hist = grown
         draw = bool((rows["DP"][:, K.DRV_NOISE] > 0.0).any())
