@@ -75,17 +75,44 @@ def drop_stale_cache(module_file: str, *dependencies: str) -> None:
     try:
         here = Path(module_file)
         newest = max(Path(d).stat().st_mtime for d in deps)
-        cache_dir = here.parent / "__pycache__"
-        if not cache_dir.is_dir():
-            return
-        for f in cache_dir.glob(here.stem + ".*.nb[ic]"):
-            try:
-                if f.stat().st_mtime < newest:
-                    f.unlink()
-            except OSError:
-                pass
+        for cache_dir in numba_cache_dirs(module_file):
+            if not cache_dir.is_dir():
+                continue
+            for f in cache_dir.glob(here.stem + ".*.nb[ic]"):
+                try:
+                    if f.stat().st_mtime < newest:
+                        f.unlink()
+                except OSError:
+                    pass
     except (OSError, ValueError):
         pass
+
+
+def _probe() -> None:
+    """A function for numba's cache locators to locate (they read its first line number)."""
+
+
+def numba_cache_dirs(module_file: str) -> list[Path]:
+    """Every directory numba may keep ``module_file``'s cached kernels in: the one its cache
+    locators choose (``NUMBA_CACHE_DIR`` when set, the in-tree ``__pycache__``, the user-wide
+    cache of a read-only install, ...) and the in-tree ``__pycache__``."""
+    dirs = [Path(module_file).parent / "__pycache__"]
+    try:
+        from numba.core import caching
+
+        impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl")
+        for cls in impl._locator_classes:
+            try:
+                loc = cls.from_function(_probe, str(module_file))
+            except Exception:  # a locator that does not apply to this file
+                continue
+            if loc is not None:
+                path = Path(loc.get_cache_path())
+                if path not in dirs:
+                    dirs.append(path)
+    except (ImportError, AttributeError):  # another numba layout: the in-tree cache only
+        pass
+    return dirs
 
 
 drop_stale_cache(__file__, linear.__file__)
