@@ -100,7 +100,7 @@ def numba_cache_dirs(module_file: str) -> list[Path]:
     try:
         from numba.core import caching
 
-        impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl")
+        impl = getattr(caching, "CacheImpl", None) or caching._CacheImpl
         for cls in impl._locator_classes:
             try:
                 loc = cls.from_function(_probe, str(module_file))
