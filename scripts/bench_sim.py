@@ -95,15 +95,16 @@ def child(args: argparse.Namespace) -> dict[str, Any]:
     n_steps = int(round(args.duration / 0.01))
     default_min = K.PARALLEL_MIN_STEPS
 
-    # one episode: the default path, a forced one-thread launch and a forced all-thread launch,
-    # interleaved so that all three see the same host
+    # one episode: the default path, a forced one-thread launch, a forced all-thread launch and
+    # the one-thread path again (A/A), interleaved in a random order so that all see the same host
     # "one_thread_again" is the one-thread path once more: the A/A control, whose paired ratio
     # is the host's noise (a p90 above 1 there is scheduling, not the code)
     single: dict[str, list[float]] = {"default": [], "one_thread": [], "all_threads": [],
                                       "one_thread_again": []}
     single_cpu: dict[str, list[float]] = {k: [] for k in single}
+    order = np.random.default_rng(1)  # a fresh order per repeat: no mode always follows another
     for i in range(args.single_repeats):
-        for mode in single:
+        for mode in order.permutation(list(single)):
             K.PARALLEL_MIN_STEPS = {"default": default_min, "one_thread": 10**15,
                                     "all_threads": 1, "one_thread_again": 10**15}[mode]
             t, c = time.perf_counter(), time.process_time()
