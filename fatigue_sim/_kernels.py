@@ -891,7 +891,8 @@ def _cl_begin(ep, lag, RX, RY, RTX, RTY, INIT, b, dt):
     X, Y, psi, c, sn = initial_pose(RX, RY, RTX, RTY, ep[0], ep[1], ep[2], s, INIT[b, 1],
                                     INIT[b, 2])
     # the driver's speed-dependent terms are recomputed only when u or the section kind change
-    return (s, X, Y, psi, c, sn, 0.0, 0.0, 0.0, 0.0, np.nan, -1.0, -1, 0.0, 0.0, 0.0, 0.0)
+    return (s, X, Y, psi, c, sn, 0.0, 0.0, 0.0, 0.0, np.nan, -1.0, np.int8(-1), 0.0, 0.0, 0.0,
+            0.0)  # int8: the type of a section code (one compiled signature of _cl_run)
 
 
 @njit(**_INLINE)
@@ -983,10 +984,14 @@ def _cl_advance(k, decided, ep, RK, dt):
             gain, Tc), go_on
 
 
-@njit(**_INLINE)
+@njit(**_NO_NRT)
 def _cl_run(k0, st, ep, hist, lag, RX, RY, RTX, RTY, RK, RSEC, dt, dtau, max_offset, max_ay,
             cos_max_he):
-    """Steps k0..N-1 of one episode from state ``st``; the step it froze at, or -1."""
+    """Steps k0..N-1 of one episode from state ``st``; the step it froze at, or -1.
+
+    A function of its own, not inlined: :func:`closed_loop_episode` and both episodes of
+    :func:`closed_loop_pair` call the one compiled loop (inlining it three times made the
+    serial kernels' first compile take a minute)."""
     for k in range(k0, ep[8].shape[0]):
         st, go_on = _cl_step(k, st, ep, hist, lag, RX, RY, RTX, RTY, RK, RSEC, dt, dtau,
                              max_offset, max_ay, cos_max_he)
@@ -1027,8 +1032,9 @@ def closed_loop_episode(b, hist, lag, RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS,
     ep = _cl_views(b, ROFF, RN, RDS, VP, DVP, DP, U, EMAP, EIDX, Z, OS, OY, OYD, OYDD, ODSW,
                    ODCMD, ONOISE, OX, OYY, OPSI, OV, OR, OSEC)
     st = _cl_begin(ep, lag, RX, RY, RTX, RTY, INIT, b, dt)
-    frozen = _cl_run(0, st, ep, hist, lag, RX, RY, RTX, RTY, RK, RSEC, dt, dtau, max_offset,
-                     max_ay, cos_max_he)
+    # np.int64(0), not 0: a literal would compile _cl_run a second time
+    frozen = _cl_run(np.int64(0), st, ep, hist, lag, RX, RY, RTX, RTY, RK, RSEC, dt, dtau,
+                     max_offset, max_ay, cos_max_he)
     _cl_freeze(frozen, b, ep, ODIV)
 
 
@@ -1043,7 +1049,7 @@ def closed_loop_pair(b, hist, lag, RX, RY, RTX, RTY, RK, RSEC, ROFF, RN, RDS, VP
     iterations, the driver's divisions, the vehicle step), which a core runs latency-bound.
     Here the three parts of a step (:func:`_cl_project`, :func:`_cl_decide`,
     :func:`_cl_advance`) of the two episodes alternate, so each block holds two independent
-    chains the core overlaps: 1.28x per core (docs/design-notes.md, "Two episodes per
+    chains the core overlaps: 1.28x per core (docs/design-notes.md, "simulate: two episodes per
     loop"; four episodes gained nothing more). Each episode's operations are those of
     :func:`closed_loop_episode` in the same order, so the results are the same bits. When
     one episode freezes the other runs on alone (:func:`_cl_run`).
