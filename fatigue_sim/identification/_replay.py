@@ -101,22 +101,23 @@ def _profile_rows(PT, Tp, dtau):
 
 
 @njit(**_INLINE)
-def _uniform(G, T1, TY1, nb):
-    """Whether G[:nb], T1[:nb], TY1[:nb] each hold one value (the speed did not change)."""
-    g = G[0]
-    a = T1[0]
-    y = TY1[0]
+def _uniform(STEP, i0, nb):
+    """Whether rows i0..i0+nb−1 of STEP hold one G_ay, T1 and Ty1 (the speed did not change)."""
+    g = STEP[S_G, i0]
+    a = STEP[S_T1, i0]
+    y = STEP[S_TY1, i0]
     same = True
-    for kk in range(nb):
-        same &= (G[kk] == g) & (T1[kk] == a) & (TY1[kk] == y)
+    for kk in range(i0, i0 + nb):
+        same &= (STEP[S_G, kk] == g) & (STEP[S_T1, kk] == a) & (STEP[S_TY1, kk] == y)
     return same
 
 
 @njit(**_INLINE)
-def _commands(PT, STEP, i0, nb, form, Tp, Th, td, blend, dtau, dt, out, ysp):
+def _commands(PT, STEP, i0, nb, form, Tp, Th, td, blend, dtau, dt, out, ysp, uniform):
     """out[kk] = c_{k0+kk}, the driver's command from the measured signals of rows i0 + kk.
 
     ``ysp``: the correction form's previous ÿ* (NaN at a record's start); returns the last one.
+    ``uniform``: :func:`_uniform` of the block (the same for every candidate).
     """
     jm, j, t = _profile_rows(PT, Tp, dtau)
     i1 = i0 + nb
@@ -131,7 +132,7 @@ def _commands(PT, STEP, i0, nb, form, Tp, Th, td, blend, dtau, dt, out, ysp):
     T1 = STEP[S_T1, i0:i1]
     TY1 = STEP[S_TY1, i0:i1]
     if form == K.FORM_NEURAL:
-        if _uniform(G, T1, TY1, nb):
+        if uniform:
             # constant speed over the block (every gentle-road record): eq. 3's gains are
             # the same numbers at every sample, so they are computed once (two divisions
             # per candidate-step fewer, same bits)
@@ -428,11 +429,12 @@ def _chunk_body(p0, p1, r0, r1, TH, ROFF, PT, STEP, dt, dtau, form, blend, MASK,
             nb = min(BLOCK, n - k0)
             i0 = a + k0
             # per candidate, vectorised over time: commands, then the delayed, scaled command
+            uniform = _uniform(STEP, i0, nb)
             for q in range(pc):
                 p = p0 + q
                 h = H[q]
                 YSP[q] = _commands(PT, STEP, i0, nb, form, TH[p, 0], TH[p, 1], TH[p, 2], blend,
-                                   dtau, dt, h[W:W + nb], YSP[q])
+                                   dtau, dt, h[W:W + nb], YSP[q], uniform)
                 _delayed(h, W, k0, nb, DD[q], MS[q], OMA[q], UT[q])
                 for kk in range(W):  # the last W commands, for the next block
                     h[kk] = h[nb + kk]

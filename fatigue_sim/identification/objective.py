@@ -463,18 +463,24 @@ class ReplayObjective:
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(SSE (P, 3), normal equations (P, 3, 10), per-sample errors and gradients
         (N, P, 3, 4) or a dummy) on the estimation samples; see ``_replay.jacobian_kernel``."""
-        pr = self._prep
         npop = X.shape[0]
-        RESTART, PHI, GAM, CAY, DAY = self._kernel_inputs(paper)
         RJ = np.zeros((self.n_steps, npop, 3, 4)) if want_res else self._dummy4
         NE = np.empty((npop, 3, 10))
         SSE = np.empty((npop, 3))
         parallel = npop > SERIAL_MAX and numba.get_num_threads() > 1
         kernel = _replay.jacobian_kernel if parallel else _replay.jacobian_kernel_serial
-        kernel(self._items(npop, parallel), self._groups, X, pr.ROFF, pr.PT, pr.STEP, self.dt,
-               self.preview.dtau, self._form_code, self.blend, self._mask_est, bool(paper),
-               RESTART, PHI, GAM, CAY, DAY, bool(want_res), RJ, NE, SSE)
+        kernel(*self._jacobian_args(X, NE, SSE, RJ, paper=paper, want_res=want_res,
+                                    parallel=parallel))
         return SSE, NE, RJ
+
+    def _jacobian_args(self, X: np.ndarray, NE: np.ndarray, SSE: np.ndarray, RJ: np.ndarray, *,
+                       paper: bool, want_res: bool, parallel: bool) -> tuple[Any, ...]:
+        """The arguments of ``_replay.jacobian_kernel`` for X and its output buffers."""
+        pr = self._prep
+        RESTART, PHI, GAM, CAY, DAY = self._kernel_inputs(paper)
+        return (self._items(X.shape[0], parallel), self._groups, X, pr.ROFF, pr.PT, pr.STEP,
+                self.dt, self.preview.dtau, self._form_code, self.blend, self._mask_est,
+                bool(paper), RESTART, PHI, GAM, CAY, DAY, bool(want_res), RJ, NE, SSE)
 
     def sse(self, X: Any, *, which: str = "estimation", paper: bool | None = None
             ) -> np.ndarray:
@@ -650,8 +656,7 @@ class ReplayObjective:
         SSE, NE, _ = self._run_jacobian(X, paper=paper, want_res=False)
         sc = np.array([w / n if w > 0 else 0.0 for w, n in zip(self.weights, self.norm_est)])
         ne = np.einsum("c,pcj->pj", sc, NE)
-        iu = np.array([[4, 5, 6], [5, 7, 8], [6, 8, 9]])
-        return self.cost_from_sse(SSE), ne[:, 1:4], ne[:, iu]
+        return self.cost_from_sse(SSE), ne[:, 1:4], ne[:, _IU]
 
     def normal_equations(self, X: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Gauss–Newton terms of the raw δ_sw residuals r on the estimation samples.
@@ -663,10 +668,7 @@ class ReplayObjective:
         X = self.check_points(X)
         SSE, NE, _ = self._run_jacobian(X, paper=False, want_res=False)
         ne = NE[:, 0]
-        g = ne[:, 1:4].copy()
-        iu = np.array([[4, 5, 6], [5, 7, 8], [6, 8, 9]])
-        A = ne[:, iu]
-        return SSE[:, 0].copy(), g, A
+        return SSE[:, 0].copy(), ne[:, 1:4].copy(), ne[:, _IU]
 
     def normal_equations_point(self, x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """:meth:`normal_equations` of one point x (3,) as (RSS, g (3,), A (3, 3)), the same
@@ -681,14 +683,11 @@ class ReplayObjective:
         tid = threading.get_ident()
         call = self._ne_calls.get(tid)  # buffers per thread: concurrent callers never share
         if call is None:
-            pr = self._prep
-            RESTART, PHI, GAM, CAY, DAY = self._kernel_inputs(False)
             X = np.empty((1, 3))
             NE = np.empty((1, 3, 10))
             SSE = np.empty((1, 3))
-            args = (self._items(1, False), self._groups, X, pr.ROFF, pr.PT, pr.STEP, self.dt,
-                    self.preview.dtau, self._form_code, self.blend, self._mask_est, False,
-                    RESTART, PHI, GAM, CAY, DAY, False, self._dummy4, NE, SSE)
+            args = self._jacobian_args(X, NE, SSE, self._dummy4, paper=False, want_res=False,
+                                       parallel=False)
             call = self._ne_calls[tid] = (args, X, NE, SSE)
         args, X, NE, SSE = call
         X[0, 0] = x0
