@@ -22,10 +22,12 @@ Register your own with :func:`register_identifier`; :func:`minimize` runs any re
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Callable, Iterable
 from typing import Any, ClassVar, Protocol
 
+import numba
 import numpy as np
 from scipy.optimize import OptimizeResult
 
@@ -122,24 +124,19 @@ class EvaluationCounter:
             raise BudgetExhausted(f"{n} evaluations requested, {self.remaining} left")
 
     def _record(self, X: np.ndarray, f: np.ndarray) -> None:
-        f = np.where(np.isfinite(f), f, np.inf)
-        if not self._keep_history and self.callback is None:  # perf-ident: the lean path
-            self.n_evals += len(f)
-            self.n_batches += 1
-            k = int(np.argmin(f))
-            if f[k] < self.best_f:
-                self.best_f = float(f[k])
-                self.best_x = np.array(X[k], dtype=float)
-            return
+        lean = not self._keep_history and self.callback is None  # perf-ident: the lean path
+        k, fk, run = _scan(f, self.best_f, not lean)
         self.n_evals += len(f)
-        run = np.minimum.accumulate(np.concatenate(([self.best_f], f)))[1:]
-        self._trace.append(run)
-        k = int(np.argmin(f))
-        if f[k] < self.best_f:
-            self.best_f = float(f[k])
+        if not lean:
+            self._trace.append(run)
+        if fk < self.best_f:
+            self.best_f = fk
             self.best_x = np.array(X[k], dtype=float)
+        if lean:
+            self.n_batches += 1
+            return
         if self.n_batches == 0:
-            self.first_batch_best = float(np.min(f))
+            self.first_batch_best = fk
         self.n_batches += 1
         self.gen_nfev.append(self.n_evals)
         self.gen_best.append(self.best_f)
@@ -449,3 +446,19 @@ def minimize(fun: Callable[..., Any], bounds: Any, method: str | Identifier = "r
 __all__ = ["IDENTIFIERS", "AskTellState", "BudgetExhausted", "EvaluationCounter", "Identifier",
            "PopulationIdentifier", "Problem", "StopIdentification", "as_rng", "get_identifier",
            "minimize", "register_identifier"]
+
+
+@numba.njit(cache=True, nogil=True)
+def _scan(f, best, want_run):  # pragma: no cover - compiled
+    """(index, value) of the first minimum of the costs f (P,), non-finite ones counting as
+    +inf, and (if ``want_run``) the best so far after each, starting from ``best``."""
+    run = np.empty(f.size if want_run else 0)
+    k, fk = 0, math.inf
+    for i in range(f.size):
+        v = f[i] if math.isfinite(f[i]) else math.inf
+        if v < fk:
+            k, fk = i, v
+        if want_run:
+            best = min(best, v)
+            run[i] = best
+    return k, fk, run

@@ -287,6 +287,7 @@ class ReplayObjective:
         self._groups = np.array([0, self.n_records], dtype=np.int64)
         self._form_code = FORMS.index(self.form)
         self._memo: tuple[np.ndarray, np.ndarray] | None = None
+        self._serial_items: dict[int, np.ndarray] = {}
         self._ne_calls: dict[int, tuple[Any, ...]] = {}  # normal_equations_point's kernel calls
         self._dom_lo = self.domain[:, 0] - 1e-12
         self._dom_hi = self.domain[:, 1] + 1e-12
@@ -422,17 +423,25 @@ class ReplayObjective:
         return np.ascontiguousarray(X)
 
     def _kernel_inputs(self, paper: bool) -> tuple[Any, ...]:
-        if paper:
-            PHI, GAM, CAY, DAY, RESTART = self._vehicle_maps
-        else:
-            PHI, GAM, CAY, DAY = self._dummy3, self._dummy2, self._dummy2, np.zeros(1)
-            RESTART = np.zeros(1, dtype=np.int8)
+        """(RESTART, PHI, GAM, CAY, DAY) of the kernels: the vehicle maps, or dummies."""
+        return self._paper_inputs if paper else self._ml_inputs
+
+    @cached_property
+    def _paper_inputs(self) -> tuple[Any, ...]:
+        PHI, GAM, CAY, DAY, RESTART = self._vehicle_maps
         return RESTART, PHI, GAM, CAY, DAY
+
+    @cached_property
+    def _ml_inputs(self) -> tuple[Any, ...]:
+        return np.zeros(1, dtype=np.int8), self._dummy3, self._dummy2, self._dummy2, np.zeros(1)
 
     def _items(self, npop: int, parallel: bool) -> np.ndarray:
         """Work items (group, p0, p1) of the kernels: one per thread when parallel."""
         if not parallel:
-            return np.array([[0, 0, npop]], dtype=np.int64)
+            items = self._serial_items.get(npop)
+            if items is None:  # one per population size: the arrays are read-only inputs
+                items = self._serial_items[npop] = np.array([[0, 0, npop]], dtype=np.int64)
+            return items
         nt = max(1, numba.get_num_threads())
         size = max(4, -(-npop // nt))
         starts = np.arange(0, npop, size)
@@ -443,7 +452,6 @@ class ReplayObjective:
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         pr = self._prep
         npop = X.shape[0]
-        RESTART, PHI, GAM, CAY, DAY = self._kernel_inputs(paper)
         if want_res:
             RT = np.empty((self.n_steps, npop))
             EAYT = np.zeros((self.n_steps, npop)) if paper else self._dummy2
@@ -454,8 +462,8 @@ class ReplayObjective:
         parallel = npop > SERIAL_MAX and numba.get_num_threads() > 1
         kernel = _replay.replay_kernel if parallel else _replay.replay_kernel_serial
         kernel(self._items(npop, parallel), self._groups, X, pr.ROFF, pr.PT, pr.STEP, self.dt,
-               self.preview.dtau, self._form_code, self.blend, mask, bool(paper), RESTART, PHI,
-               GAM, CAY, DAY, bool(want_res), RT, EAYT, EYT, SSE)
+               self.preview.dtau, self._form_code, self.blend, mask, bool(paper),
+               *self._kernel_inputs(paper), bool(want_res), RT, EAYT, EYT, SSE)
         # the kernel stores the errors sample-major; (P, N) views for the callers
         return SSE, RT.T, EAYT.T, EYT.T
 
@@ -506,6 +514,10 @@ class ReplayObjective:
         call: RCQGA re-evaluates every niche's unchanged best each generation) are replayed
         once; the costs are the same numbers a replay gives.
         """
+        if isinstance(X, np.ndarray) and X.ndim == 2 and X.shape[0] > SERIAL_MAX:
+            c = self._memo_costs(X)
+            if c is not None:
+                return c
         single = np.ndim(X) == 1
         X = self.check_points(X)
         if X.shape[0] <= SERIAL_MAX:
@@ -514,25 +526,24 @@ class ReplayObjective:
             return float(c[0]) if single else c
         return self._memo_costs(X)
 
-    def _memo_costs(self, X: np.ndarray) -> np.ndarray:
-        keys = X.view(np.dtype((np.void, X.dtype.itemsize * 3))).ravel()
-        uk, first, inv = np.unique(keys, return_index=True, return_inverse=True)
-        cu = np.empty(uk.size)
-        todo = np.ones(uk.size, dtype=bool)
-        memo = self._memo
-        if memo is not None:
-            mk, mc = memo
-            pos = np.minimum(np.searchsorted(mk, uk), mk.size - 1)
-            hit = mk[pos] == uk
-            cu[hit] = mc[pos[hit]]
-            todo = ~hit
-        if todo.any():
+    def _memo_costs(self, X: np.ndarray) -> np.ndarray | None:
+        """Costs of a population through the memo; None unless X is a C-contiguous float
+        (P, 3) array inside :attr:`domain` (the caller then checks it and names the fault)."""
+        if X.dtype != np.float64 or X.shape[1] != 3 or not X.flags.c_contiguous:
+            return None
+        memo = self._memo if self._memo is not None else (np.empty((0, 3), np.int64),
+                                                          np.empty(0))
+        slot, first, cu, todo, inside = _memo_plan(X, X.view(np.int64), self._dom_lo,
+                                                   self._dom_hi, *memo)
+        if not inside:
+            return None
+        if todo.size:
             S = self._run(np.ascontiguousarray(X[first[todo]]), mask=self._mask_est,
                           paper=self.kind == "paper", want_res=False)[0]
-            cu[todo] = self.cost_from_sse(S)
-        self._memo = (uk, cu)
-        self.n_replayed += int(todo.sum())
-        return cu[inv.reshape(-1)]
+            _memo_store(cu, todo, S, np.asarray(self.weights, dtype=float), self.norm_est)
+        self._memo = (X.view(np.int64)[first], cu)
+        self.n_replayed += int(todo.size)
+        return cu[slot]
 
     cost = __call__
 
@@ -787,3 +798,63 @@ def check_bounds(bounds: Any, objective: ReplayObjective | None = None) -> np.nd
 
 __all__ = ["CHANNELS", "DEFAULT_BOUNDS", "OBJECTIVES", "PARAM_NAMES", "ObjectiveConfig",
            "ReplayObjective", "check_bounds", "vehicle_error_maps"]
+
+
+# ---- the population memo of ``ReplayObjective.__call__`` (compiled: issue 13 — its numpy
+# version's dozen small calls per generation cost more than RCQGA's own arithmetic) ----------
+@numba.njit(cache=True, nogil=True)
+def _memo_plan(X, XB, lo, hi, MB, MC):  # pragma: no cover - compiled
+    """Rows of X (P, 3) that repeat bit for bit (XB: X's int64 bit patterns), within X or
+    from the previous call's rows MB with costs MC; and whether X is inside [lo, hi] (NaN is
+    not).
+
+    Returns ``slot`` (P,): each row's index among the distinct rows; ``first``: the row of X
+    where each distinct row first occurs; ``cost``: the distinct rows' costs (those found in
+    the memo filled in); ``todo``: the distinct rows to replay; ``inside``.
+    """
+    P = XB.shape[0]
+    for i in range(P):
+        for c in range(3):
+            if not (X[i, c] >= lo[c] and X[i, c] <= hi[c]):
+                return (np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0),
+                        np.empty(0, np.int64), False)
+    slot = np.empty(P, dtype=np.int64)
+    first = np.empty(P, dtype=np.int64)
+    cost = np.empty(P)
+    todo = np.empty(P, dtype=np.int64)
+    nu, nt = 0, 0
+    for i in range(P):
+        a, b, c = XB[i, 0], XB[i, 1], XB[i, 2]
+        u = -1
+        for j in range(nu):
+            r = first[j]
+            if XB[r, 0] == a and XB[r, 1] == b and XB[r, 2] == c:
+                u = j
+                break
+        if u < 0:
+            u = nu
+            first[nu] = i
+            nu += 1
+            hit = -1
+            for m in range(MB.shape[0]):
+                if MB[m, 0] == a and MB[m, 1] == b and MB[m, 2] == c:
+                    hit = m
+                    break
+            if hit >= 0:
+                cost[u] = MC[hit]
+            else:
+                todo[nt] = u
+                nt += 1
+        slot[i] = u
+    return slot, first[:nu], cost[:nu], todo[:nt], True
+
+
+@numba.njit(cache=True, nogil=True)
+def _memo_store(cost, todo, S, w, norms):  # pragma: no cover - compiled
+    """cost[todo] from the per-channel sums S, as ``ReplayObjective.cost_from_sse``."""
+    for t in range(todo.size):
+        out = 0.0
+        for c in range(3):
+            if w[c] > 0:
+                out += w[c] * S[t, c] / norms[c]
+        cost[todo[t]] = out

@@ -34,6 +34,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from .._validate import check_choice, check_int, check_scalar
 from .base import PopulationIdentifier, register_identifier
@@ -184,8 +185,7 @@ class RCQGAState:
         In floating point the map can fall on its fixed points or on 0; such states (outside
         (1e-9, 1 − 1e-9) or at 0.25, 0.5, 0.75) are redrawn from the rng.
         """
-        z = 4.0 * self.chaos * (1.0 - self.chaos)
-        bad = (z <= 1e-9) | (z >= 1.0 - 1e-9) | (z == 0.25) | (z == 0.5) | (z == 0.75)
+        z, bad = _logistic_map(self.chaos)
         if bad.any():
             z[bad] = self._fresh_chaos((int(bad.sum()),))
         self.chaos = z
@@ -208,11 +208,8 @@ class RCQGAState:
     def tell(self, costs: np.ndarray) -> None:
         o = self.opts
         N, n, D = self.shape
-        J = np.asarray(costs, dtype=float).reshape(N, n)
-        J = np.where(np.isfinite(J), J, np.inf)
-        F = 1.0 / (J + o.eps)
+        J, F, flat = _fitness(np.ascontiguousarray(costs, dtype=float).reshape(N, n), o.eps)
         self.cost, self.fitness = J, F
-        flat = int(np.argmin(J))
         if J.flat[flat] < self.best_cost:
             self.best_cost = float(J.flat[flat])
             self.best_x = self.x.reshape(-1, D)[flat].copy()
@@ -223,61 +220,184 @@ class RCQGAState:
         self._breed(J, F)
 
     def _breed(self, J: np.ndarray, F: np.ndarray) -> None:
+        # Elementwise arithmetic runs in the compiled steps below; every transcendental stays a
+        # numpy call on a contiguous array, so each number is the one numpy's (SIMD) sin, cos,
+        # arcsin and exp give (numba's libm calls differ from them in the last bit).
         o = self.opts
-        N, n, D = self.shape
-        rows = np.arange(N)
-        ib = np.argmax(F, axis=1)  # niche best
-        if o.guide == "global":
-            g = np.unravel_index(int(np.argmax(F)), F.shape)
-            Bx = np.broadcast_to(self.x[g], (N, D))
-            Bt = np.broadcast_to(self.theta[g], (N, D))
-            FB = np.full(N, F[g])
-        else:
-            Bx = self.x[rows, ib]
-            Bt = self.theta[rows, ib]
-            FB = F[rows, ib]
-        # which individuals are weaker (the best never is)
-        order = np.argsort(-F, axis=1, kind="stable")
-        rank = np.empty_like(order)
-        np.put_along_axis(rank, order, np.arange(n)[None, :].repeat(N, 0), axis=1)
-        if o.weaker == "bottom_half":
-            weak = rank >= n - n // 2
-        elif o.weaker == "below_mean":
-            weak = F < F.mean(axis=1, keepdims=True)
-        else:
-            weak = rank > 0
-        is_best = np.zeros((N, n), dtype=bool)
-        is_best[rows, ib] = True
-        if o.guide == "global":
-            is_best = np.zeros((N, n), dtype=bool)
-            is_best[np.unravel_index(int(np.argmax(F)), F.shape)] = True
-        weak &= ~is_best
+        glob = o.guide == "global"
+        thr = F.mean(axis=1) if o.weaker == "below_mean" else F[:, 0]
+        guide, weak, cross, dth = _guides(F, self.theta, glob, WEAKER.index(o.weaker),
+                                          thr, o.mutate == "instead")
         # 1. crossover towards the guide (eq. 10-11)
-        dth = self.theta - Bt[:, None, :]
-        c2 = np.cos(dth) ** 2
-        s2 = np.sin(dth) ** 2
-        x_new = Bx[:, None, :] * c2 + self.x * s2
-        cross = ~is_best if o.mutate == "after_crossover" else (~is_best & ~weak)
-        x = np.where(cross[..., None], x_new, self.x)
-        x = np.clip(x, self.lower, self.lower + self.width)
-        theta = np.where(cross[..., None], self._encode(x), self.theta)
+        x, q = _crossover(np.cos(dth), np.sin(dth), self.x, guide, cross, self.lower,
+                          self.width, o.encoding == "sin2")
         # 2. chaotic rotation of the weaker ones (eq. 12)
         C = self._logistic()
-        amp = self.step_size(self.generation) * np.exp((FB[:, None] - F) / FB[:, None])
-        rot = amp[..., None] * (2.0 * C - 1.0)
-        theta = np.where(weak[..., None], np.clip(theta + rot, 0.0, math.pi / 2), theta)
-        x = np.where(weak[..., None], self._decode(theta), x)
+        theta = _rotate(self.theta, np.arcsin(q), cross, weak, C, np.exp(_exponent(F, guide)),
+                        self.step_size(self.generation))
+        x = _decode_weak(np.sin(theta), x, weak, self.lower, self.width,
+                         o.encoding == "sin2")
         # 3. migration of the global best into every niche (replacing its worst)
         if o.migration_period and self.generation % o.migration_period == 0:
             g = np.unravel_index(int(np.argmax(F)), F.shape)
             gx, gt = self.x[g].copy(), self.theta[g].copy()
             iw = np.argmin(F, axis=1)
-            for k in range(N):
+            for k in range(F.shape[0]):
                 if k != g[0] or iw[k] != g[1]:
                     x[k, iw[k]] = gx
                     theta[k, iw[k]] = gt
         self.x = x
         self.theta = theta
+
+
+# ------------------------------------------------------------------------------------------
+# compiled steps of a generation (issue 13: ~60 small numpy calls per generation cost more
+# than the arithmetic; each step is the numpy expression it replaces, operation for operation,
+# without fastmath, so every bit is unchanged)
+# ------------------------------------------------------------------------------------------
+_STEP = {"cache": True, "nogil": True}
+
+
+@njit(**_STEP)
+def _fitness(J0, eps):
+    """J with non-finite costs as inf, F = 1/(J + eps) and the flat index of the first min J."""
+    N, n = J0.shape
+    J = np.empty((N, n))
+    F = np.empty((N, n))
+    flat = 0
+    for k in range(N):
+        for i in range(n):
+            v = J0[k, i]
+            if not math.isfinite(v):
+                v = math.inf
+            J[k, i] = v
+            F[k, i] = 1.0 / (v + eps)
+            if v < J[flat // n, flat % n]:
+                flat = k * n + i
+    return J, F, flat
+
+
+@njit(**_STEP)
+def _guides(F, theta, glob, weaker, thr, instead):
+    """The guide (niche, member) of each niche, the weaker and crossing masks and θ − θ_guide.
+
+    ``weaker``: 0 all but the niche's first best, 1 the worse half by stable rank of −F, 2 F
+    below ``thr`` (the niche means). The guide is never weaker nor crossed.
+    """
+    N, n, D = theta.shape
+    guide = np.empty((N, 2), dtype=np.int64)
+    g0, g1 = 0, 0
+    for k in range(N):
+        for i in range(n):
+            if F[k, i] > F[g0, g1]:
+                g0, g1 = k, i
+    weak = np.empty((N, n), dtype=np.bool_)
+    cross = np.empty((N, n), dtype=np.bool_)
+    dth = np.empty((N, n, D))
+    for k in range(N):
+        ib = 0
+        for i in range(1, n):
+            if F[k, i] > F[k, ib]:
+                ib = i
+        if glob:
+            guide[k, 0], guide[k, 1] = g0, g1
+        else:
+            guide[k, 0], guide[k, 1] = k, ib
+        for i in range(n):
+            if weaker == 0:
+                w = i != ib
+            elif weaker == 1:
+                rank = 0
+                for j in range(n):
+                    if F[k, j] > F[k, i] or (F[k, j] == F[k, i] and j < i):
+                        rank += 1
+                w = rank >= n - n // 2
+            else:
+                w = F[k, i] < thr[k]
+            best = (g0 == k and g1 == i) if glob else i == ib
+            w = w and not best
+            weak[k, i] = w
+            cross[k, i] = not best and not (instead and w)
+            for d in range(D):
+                dth[k, i, d] = theta[k, i, d] - theta[guide[k, 0], guide[k, 1], d]
+    return guide, weak, cross, dth
+
+
+@njit(**_STEP)
+def _crossover(c, s, x, guide, cross, lower, width, sin2):
+    """Eq. 10-11 on the crossing individuals (clipped to the box) and sqrt(p) or p of the
+    result, whose arcsin is the new phase."""
+    N, n, D = x.shape
+    xn = np.empty((N, n, D))
+    q = np.empty((N, n, D))
+    for k in range(N):
+        for i in range(n):
+            for d in range(D):
+                v = x[k, i, d]
+                if cross[k, i]:
+                    c2 = c[k, i, d] * c[k, i, d]
+                    s2 = s[k, i, d] * s[k, i, d]
+                    v = x[guide[k, 0], guide[k, 1], d] * c2 + v * s2
+                hi = lower[d] + width[d]
+                v = min(max(v, lower[d]), hi)
+                xn[k, i, d] = v
+                p = min(max((v - lower[d]) / width[d], 0.0), 1.0)
+                q[k, i, d] = np.sqrt(p) if sin2 else p
+    return xn, q
+
+
+@njit(**_STEP)
+def _logistic_map(z):
+    """One logistic step z ← 4z(1 − z) and its degenerate states (see ``RCQGAState._logistic``)."""
+    out = np.empty_like(z)
+    bad = np.empty(z.shape, dtype=np.bool_)
+    for j in range(z.size):
+        v = 4.0 * z.flat[j] * (1.0 - z.flat[j])
+        out.flat[j] = v
+        bad.flat[j] = (v <= 1e-9) or (v >= 1.0 - 1e-9) or v == 0.25 or v == 0.5 or v == 0.75
+    return out, bad
+
+
+@njit(**_STEP)
+def _exponent(F, guide):
+    """(F_B − F) / F_B of every individual against its guide."""
+    N, n = F.shape
+    out = np.empty((N, n))
+    for k in range(N):
+        fb = F[guide[k, 0], guide[k, 1]]
+        for i in range(n):
+            out[k, i] = (fb - F[k, i]) / fb
+    return out
+
+
+@njit(**_STEP)
+def _rotate(theta, theta_x, cross, weak, C, E, step):
+    """Phases after the crossover (θ of the new x) and the chaotic rotation (eq. 12)."""
+    N, n, D = theta.shape
+    out = np.empty((N, n, D))
+    for k in range(N):
+        for i in range(n):
+            amp = step * E[k, i]
+            for d in range(D):
+                t = theta_x[k, i, d] if cross[k, i] else theta[k, i, d]
+                if weak[k, i]:
+                    t = min(max(t + amp * (2.0 * C[k, i, d] - 1.0), 0.0), math.pi / 2)
+                out[k, i, d] = t
+    return out
+
+
+@njit(**_STEP)
+def _decode_weak(s, x, weak, lower, width, sin2):
+    """x of the rotated individuals from sin θ; the others keep x."""
+    N, n, D = x.shape
+    out = x.copy()
+    for k in range(N):
+        for i in range(n):
+            if weak[k, i]:
+                for d in range(D):
+                    p = s[k, i, d] * s[k, i, d] if sin2 else s[k, i, d]
+                    out[k, i, d] = lower[d] + width[d] * min(max(p, 0.0), 1.0)
+    return out
 
 
 @register_identifier
