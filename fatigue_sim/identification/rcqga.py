@@ -185,8 +185,8 @@ class RCQGAState:
         In floating point the map can fall on its fixed points or on 0; such states (outside
         (1e-9, 1 − 1e-9) or at 0.25, 0.5, 0.75) are redrawn from the rng.
         """
-        z, bad = _logistic_map(self.chaos)
-        if bad.any():
+        z, bad, nbad = _logistic_map(self.chaos)
+        if nbad:
             z[bad] = self._fresh_chaos((int(bad.sum()),))
         self.chaos = z
         return z
@@ -226,27 +226,21 @@ class RCQGAState:
         o = self.opts
         glob = o.guide == "global"
         thr = F.mean(axis=1) if o.weaker == "below_mean" else F[:, 0]
-        guide, weak, cross, dth = _guides(F, self.theta, glob, WEAKER.index(o.weaker),
-                                          thr, o.mutate == "instead")
+        g, guide, weak, cross, dth, arg = _guides(F, self.theta, glob, WEAKER.index(o.weaker),
+                                                  thr, o.mutate == "instead")
         # 1. crossover towards the guide (eq. 10-11)
         x, q = _crossover(np.cos(dth), np.sin(dth), self.x, guide, cross, self.lower,
                           self.width, o.encoding == "sin2")
         # 2. chaotic rotation of the weaker ones (eq. 12)
         C = self._logistic()
-        theta = _rotate(self.theta, np.arcsin(q), cross, weak, C, np.exp(_exponent(F, guide)),
+        theta = _rotate(self.theta, np.arcsin(q), cross, weak, C, np.exp(arg),
                         self.step_size(self.generation))
-        x = _decode_weak(np.sin(theta), x, weak, self.lower, self.width,
-                         o.encoding == "sin2")
-        # 3. migration of the global best into every niche (replacing its worst)
-        if o.migration_period and self.generation % o.migration_period == 0:
-            g = np.unravel_index(int(np.argmax(F)), F.shape)
-            gx, gt = self.x[g].copy(), self.theta[g].copy()
-            iw = np.argmin(F, axis=1)
-            for k in range(F.shape[0]):
-                if k != g[0] or iw[k] != g[1]:
-                    x[k, iw[k]] = gx
-                    theta[k, iw[k]] = gt
-        self.x = x
+        # 3. (in the same step) every migration_period generations the global best replaces
+        # the worst of every niche
+        self.x = _decode_weak(np.sin(theta), x, weak, self.lower, self.width,
+                              o.encoding == "sin2", self.x, self.theta, theta, F, g,
+                              bool(o.migration_period)
+                              and self.generation % o.migration_period == 0)
         self.theta = theta
 
 
@@ -279,7 +273,8 @@ def _fitness(J0, eps):
 
 @njit(**_STEP)
 def _guides(F, theta, glob, weaker, thr, instead):
-    """The guide (niche, member) of each niche, the weaker and crossing masks and θ − θ_guide.
+    """The global best (first argmax of F), the guide (niche, member) of each niche, the
+    weaker and crossing masks, θ − θ_guide and (F_guide − F) / F_guide.
 
     ``weaker``: 0 all but the niche's first best, 1 the worse half by stable rank of −F, 2 F
     below ``thr`` (the niche means). The guide is never weaker nor crossed.
@@ -294,6 +289,7 @@ def _guides(F, theta, glob, weaker, thr, instead):
     weak = np.empty((N, n), dtype=np.bool_)
     cross = np.empty((N, n), dtype=np.bool_)
     dth = np.empty((N, n, D))
+    arg = np.empty((N, n))
     for k in range(N):
         ib = 0
         for i in range(1, n):
@@ -320,7 +316,10 @@ def _guides(F, theta, glob, weaker, thr, instead):
             cross[k, i] = not best and not (instead and w)
             for d in range(D):
                 dth[k, i, d] = theta[k, i, d] - theta[guide[k, 0], guide[k, 1], d]
-    return guide, weak, cross, dth
+        fb = F[guide[k, 0], guide[k, 1]]
+        for i in range(n):
+            arg[k, i] = (fb - F[k, i]) / fb
+    return np.array([g0, g1]), guide, weak, cross, dth, arg
 
 
 @njit(**_STEP)
@@ -351,23 +350,14 @@ def _logistic_map(z):
     """One logistic step z ← 4z(1 − z) and its degenerate states (see ``RCQGAState._logistic``)."""
     out = np.empty_like(z)
     bad = np.empty(z.shape, dtype=np.bool_)
+    nbad = 0
     for j in range(z.size):
         v = 4.0 * z.flat[j] * (1.0 - z.flat[j])
         out.flat[j] = v
-        bad.flat[j] = (v <= 1e-9) or (v >= 1.0 - 1e-9) or v == 0.25 or v == 0.5 or v == 0.75
-    return out, bad
-
-
-@njit(**_STEP)
-def _exponent(F, guide):
-    """(F_B − F) / F_B of every individual against its guide."""
-    N, n = F.shape
-    out = np.empty((N, n))
-    for k in range(N):
-        fb = F[guide[k, 0], guide[k, 1]]
-        for i in range(n):
-            out[k, i] = (fb - F[k, i]) / fb
-    return out
+        b = (v <= 1e-9) or (v >= 1.0 - 1e-9) or v == 0.25 or v == 0.5 or v == 0.75
+        bad.flat[j] = b
+        nbad += b
+    return out, bad, nbad
 
 
 @njit(**_STEP)
@@ -387,8 +377,10 @@ def _rotate(theta, theta_x, cross, weak, C, E, step):
 
 
 @njit(**_STEP)
-def _decode_weak(s, x, weak, lower, width, sin2):
-    """x of the rotated individuals from sin θ; the others keep x."""
+def _decode_weak(s, x, weak, lower, width, sin2, x0, theta0, theta, F, g, migrate):
+    """x of the rotated individuals from sin θ (the others keep x); then, if ``migrate``, the
+    global best g of the old population (x0, theta0) replaces the first worst of every niche
+    but its own (in x and, in place, theta)."""
     N, n, D = x.shape
     out = x.copy()
     for k in range(N):
@@ -397,6 +389,16 @@ def _decode_weak(s, x, weak, lower, width, sin2):
                 for d in range(D):
                     p = s[k, i, d] * s[k, i, d] if sin2 else s[k, i, d]
                     out[k, i, d] = lower[d] + width[d] * min(max(p, 0.0), 1.0)
+    if migrate:
+        for k in range(N):
+            iw = 0
+            for i in range(1, n):
+                if F[k, i] < F[k, iw]:
+                    iw = i
+            if k != g[0] or iw != g[1]:
+                for d in range(D):
+                    out[k, iw, d] = x0[g[0], g[1], d]
+                    theta[k, iw, d] = theta0[g[0], g[1], d]
     return out
 
 
