@@ -297,3 +297,24 @@ def test_results_do_not_depend_on_the_thread_count(noisy):
             assert all(np.array_equal(a, b) for a, b in zip(*out))
     finally:
         numba.set_num_threads(n0)
+
+
+def test_the_population_path_checks_the_domain_and_any_layout(noisy):
+    """The memo's compiled path refuses points outside the domain (or NaN) with the same
+    messages as a single point, takes any array layout, and a refused call leaves the memo."""
+    obj = ReplayObjective(noisy, vehicle=CAR)
+    X = _population(obj, n=20)[:20]
+    costs = obj(X)
+    F = np.asfortranarray(X)
+    assert np.array_equal(obj(F), costs)
+    strided = np.vstack([X, X])[::2]  # rows 0, 2, ..., 18 of X, twice
+    assert np.array_equal(obj(strided), np.concatenate([costs[::2], costs[::2]]))
+    assert np.array_equal(obj(X), costs)
+    for value, message in ((obj.domain[1, 1] + 0.1, "Th must be in"),
+                           (np.nan, "must be finite")):
+        bad = X.copy()
+        bad[5, 1] = value
+        with pytest.raises(ValueError, match=message):
+            obj(bad)
+    obj.n_replayed = 0
+    assert np.array_equal(obj(X), costs) and obj.n_replayed == 0
