@@ -866,3 +866,203 @@ def _jacobian_kernel(ITEMS, GR, TH, ROFF, PT, STEP, dt, dtau, form, blend, MASK,
 
 jacobian_kernel = njit(parallel=True, **_JIT)(_jacobian_kernel)
 jacobian_kernel_serial = njit(**_JIT)(_jacobian_kernel)
+
+
+# --------------------------------------------------------------------------------------------
+# one point, δ_sw channel only: the many single-point calls of least squares and the profile
+# likelihood (ReplayObjective.normal_equations_point)
+# --------------------------------------------------------------------------------------------
+P_DT, P_DTAU, P_BLEND, P_FORM = range(4)  # entries of jacobian_point_kernel's PRM
+N_POINT_WS = 8  # rows of its workspace: h, hp, hq (histories), U, D, DP, DQ, DT
+
+
+def point_workspace_width(td_max, dt):
+    """Columns of :func:`jacobian_point_kernel`'s workspace for delays t_d ≤ ``td_max`` [s]."""
+    return int(math.ceil(td_max / dt)) + 5 + BLOCK
+
+
+@njit(**_INLINE)
+def _commands_tangent_point(PT, STEP, i0, nb, form, Tp, Th, td, blend, dtau, dt, C, CP, CQ,
+                            ysp, yspp):
+    """:func:`_commands_tangent`, the same numbers bit for bit, with the neural form's gains
+    computed once per block when the speed is constant over it (:func:`_uniform`): T_q1, K0,
+    the output gain and eq. 3's w4 depend on the sample only through (G_ay, T1, Ty1)."""
+    if form != K.FORM_NEURAL or not _uniform(STEP, i0, nb):
+        return _commands_tangent(PT, STEP, i0, nb, form, Tp, Th, td, blend, dtau, dt, C, CP, CQ,
+                                 ysp, yspp)
+    jm, j, t = _profile_rows(PT, Tp, dtau)
+    i1 = i0 + nb
+    P0 = PT[jm, i0:i1]
+    P1 = PT[j, i0:i1]
+    P2 = PT[j + 1, i0:i1]
+    P3 = PT[j + 2, i0:i1]
+    Y = STEP[S_Y, i0:i1]
+    YD = STEP[S_YD, i0:i1]
+    YDD = STEP[S_YDD, i0:i1]
+    g0 = STEP[S_G, i0]
+    t10 = STEP[S_T1, i0]
+    ty10 = STEP[S_TY1, i0]
+    inv_dtau = 1.0 / dtau
+    r3 = 3.0 / Tp
+    r6 = 6.0 / (Tp * Tp * Tp)
+    _K0c, w4, gainc = K.driver_gains(Tp, Th, td, g0, t10, ty10)  # neural_command's gains
+    tq = Th + td + t10 - ty10
+    dq = 1.0
+    if tq < 0.05:
+        tq = 0.05
+        dq = 0.0
+    K0 = Tp * Tp * Tp / (6.0 * tq)
+    gain = 1.0 / (K0 * g0)
+    kp = K0 * r3 - Tp
+    kq = K0 * r6
+    for kk in range(nb):
+        a0 = P0[kk]
+        a1 = P1[kk]
+        a2 = P2[kk]
+        a3 = P3[kk]
+        fp = K.catmull_rom(a0, a1, a2, a3, t)
+        fpd = catmull_rom_dt(a0, a1, a2, a3, t) * inv_dtau
+        c = K.neural_from_gains(Tp, w4, gainc, fp, Y[kk], YD[kk], YDD[kk])
+        C[kk] = c
+        CP[kk] = (fpd - YD[kk] + kp * YDD[kk]) * gain - c * r3
+        CQ[kk] = dq * (c - YDD[kk] * gain * K0) * kq
+    return ysp, yspp
+
+
+@njit(**_INLINE)
+def _delayed_tangent_point(h, hp, hq, o, k0, nb, d, m, oma, dt, U, D, DP, DQ, DT):
+    """:func:`_delayed_tangent`, the same numbers bit for bit; m < 0 stands for an integer
+    d = −m, where ⌊k − d⌋ = k − d exactly: the general path's stencil then is the history at
+    the fixed offset −m (contiguous loads) with parameter 0.0, and its ∂t/∂t_d division by dt
+    is kept (the shifted path's multiplication by 1/dt differs in the last bits)."""
+    if m >= 0:
+        _delayed_tangent(h, hp, hq, o, k0, nb, d, m, oma, dt, U, D, DP, DQ, DT)
+        return
+    b = o + m
+    h0 = h[b - 1:b - 1 + nb]
+    h1 = h[b:b + nb]
+    h2 = h[b + 1:b + 1 + nb]
+    h3 = h[b + 2:b + 2 + nb]
+    p0 = hp[b - 1:b - 1 + nb]
+    p1 = hp[b:b + nb]
+    p2 = hp[b + 1:b + 1 + nb]
+    p3 = hp[b + 2:b + 2 + nb]
+    q0 = hq[b - 1:b - 1 + nb]
+    q1 = hq[b:b + nb]
+    q2 = hq[b + 1:b + 1 + nb]
+    q3 = hq[b + 2:b + 2 + nb]
+    for kk in range(nb):
+        k = k0 + kk
+        q = k - d
+        t = q - (k + m)
+        v = K.catmull_rom(h0[kk], h1[kk], h2[kk], h3[kk], t)
+        U[kk] = oma * v
+        D[kk] = v
+        DP[kk] = K.catmull_rom(p0[kk], p1[kk], p2[kk], p3[kk], t)
+        dq = K.catmull_rom(q0[kk], q1[kk], q2[kk], q3[kk], t)
+        DQ[kk] = dq
+        DT[kk] = dq - catmull_rom_dt(h0[kk], h1[kk], h2[kk], h3[kk], t) / dt
+
+
+@njit(**_NO_NRT)
+def jacobian_point_kernel(TH, ROFF, PT, STEP, M0, PRM, WS, OUT):
+    """:func:`jacobian_kernel` of one candidate TH (1, 3) on the δ_sw channel only (ML objective,
+    no per-sample output): OUT (10,) = NE[0, 0], bit for bit; OUT[0] is also SSE[0, 0].
+
+    The inputs that do not change between calls are few arrays prepared once per objective:
+    ROFF, PT, STEP as there, M0 (N,) the δ_sw cost weights, PRM = (dt, dtau, blend, form)
+    (``P_*``) and the workspace WS (``N_POINT_WS``, ≥ :func:`point_workspace_width`), so the
+    call unboxes eight arguments instead of twenty-one and allocates nothing.
+    """
+    dt = PRM[P_DT]
+    dtau = PRM[P_DTAU]
+    blend = PRM[P_BLEND]
+    form = int(PRM[P_FORM])
+    Tp = TH[0, 0]
+    Th = TH[0, 1]
+    td = TH[0, 2]
+    alpha = math.exp(-dt / Th)
+    oma = 1.0 - alpha
+    dal = alpha * dt / (Th * Th)  # dα/dT_h
+    d = td / dt
+    W = int(math.ceil(d)) + 4
+    wl = W + BLOCK
+    h = WS[0, :wl]
+    hp = WS[1, :wl]
+    hq = WS[2, :wl]
+    U = WS[3, :BLOCK]
+    D = WS[4, :BLOCK]
+    DP = WS[5, :BLOCK]
+    DQ = WS[6, :BLOCK]
+    DT = WS[7, :BLOCK]
+    n0 = 0.0
+    n1 = 0.0
+    n2 = 0.0
+    n3 = 0.0
+    n4 = 0.0
+    n5 = 0.0
+    n6 = 0.0
+    n7 = 0.0
+    n8 = 0.0
+    n9 = 0.0
+    for j in range(ROFF.shape[0] - 1):
+        a = ROFF[j]
+        n = ROFF[j + 1] - a
+        m = delay_shift(d, n)
+        mi = math.ceil(d)
+        if m == 0 and mi == d and mi >= 1:
+            m = -mi
+        ysp = np.nan
+        yspp = np.nan
+        for kk in range(wl):
+            h[kk] = 0.0
+            hp[kk] = 0.0
+            hq[kk] = 0.0
+        x = 0.0
+        xp = 0.0
+        xh = 0.0
+        xt = 0.0
+        for k0 in range(0, n, BLOCK):
+            nb = min(BLOCK, n - k0)
+            i0 = a + k0
+            ysp, yspp = _commands_tangent_point(PT, STEP, i0, nb, form, Tp, Th, td, blend,
+                                                dtau, dt, h[W:W + nb], hp[W:W + nb],
+                                                hq[W:W + nb], ysp, yspp)
+            _delayed_tangent_point(h, hp, hq, W, k0, nb, d, m, oma, dt, U, D, DP, DQ, DT)
+            for kk in range(W):
+                h[kk] = h[nb + kk]
+                hp[kk] = hp[nb + kk]
+                hq[kk] = hq[nb + kk]
+            DSW = STEP[S_DSW, i0:i0 + nb]
+            W0 = M0[i0:i0 + nb]
+            for kk in range(nb):
+                xo = x
+                x = alpha * x + U[kk]
+                xp = alpha * xp + oma * DP[kk]
+                xh = alpha * xh + oma * DQ[kk] + dal * (xo - D[kk])
+                xt = alpha * xt + oma * DT[kk]
+                r = DSW[kk] - x
+                w0 = W0[kk]
+                j0 = -xp
+                j1 = -xh
+                j2 = -xt
+                n0 += w0 * (r * r)
+                n1 += w0 * (r * j0)
+                n2 += w0 * (r * j1)
+                n3 += w0 * (r * j2)
+                n4 += w0 * (j0 * j0)
+                n5 += w0 * (j0 * j1)
+                n6 += w0 * (j0 * j2)
+                n7 += w0 * (j1 * j1)
+                n8 += w0 * (j1 * j2)
+                n9 += w0 * (j2 * j2)
+    OUT[0] = n0
+    OUT[1] = n1
+    OUT[2] = n2
+    OUT[3] = n3
+    OUT[4] = n4
+    OUT[5] = n5
+    OUT[6] = n6
+    OUT[7] = n7
+    OUT[8] = n8
+    OUT[9] = n9

@@ -672,9 +672,11 @@ class ReplayObjective:
 
     def normal_equations_point(self, x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """:meth:`normal_equations` of one point x (3,) as (RSS, g (3,), A (3, 3)), the same
-        numbers bit for bit (the same serial kernel call), on a lean call path for the many
-        single-point calls of least squares and the profile likelihood: the domain check on
-        three scalars, the kernel's arguments and output buffers kept between calls (per thread).
+        numbers bit for bit, on a lean call path for the many single-point calls of least
+        squares and the profile likelihood: the domain check on three scalars and
+        ``_replay.jacobian_point_kernel`` (the general kernel's arithmetic for one point and the
+        δ_sw channel) with its eight arguments, workspace and output kept between calls (per
+        thread).
         """
         x0, x1, x2 = float(x[0]), float(x[1]), float(x[2])
         lo, hi = self._dom_lo, self._dom_hi
@@ -683,19 +685,27 @@ class ReplayObjective:
         tid = threading.get_ident()
         call = self._ne_calls.get(tid)  # buffers per thread: concurrent callers never share
         if call is None:
-            X = np.empty((1, 3))
-            NE = np.empty((1, 3, 10))
-            SSE = np.empty((1, 3))
-            args = self._jacobian_args(X, NE, SSE, self._dummy4, paper=False, want_res=False,
-                                       parallel=False)
-            call = self._ne_calls[tid] = (args, X, NE, SSE)
-        args, X, NE, SSE = call
+            call = self._ne_calls[tid] = self._jacobian_point_args()
+        X, OUT = call[0], call[-1]
         X[0, 0] = x0
         X[0, 1] = x1
         X[0, 2] = x2
-        _replay.jacobian_kernel_serial(*args)
-        ne = NE[0, 0]
-        return float(SSE[0, 0]), ne[1:4].copy(), ne[_IU]
+        _replay.jacobian_point_kernel(*call)
+        return float(OUT[0]), OUT[1:4].copy(), OUT[_IU]
+
+    def _jacobian_point_args(self) -> tuple[Any, ...]:
+        """The arguments of ``_replay.jacobian_point_kernel``: (X (1, 3) to fill, ROFF, PT,
+        STEP, δ_sw weights, (dt, dtau, blend, form), workspace, output (10,))."""
+        pr = self._prep
+        prm = np.empty(4)
+        prm[_replay.P_DT] = self.dt
+        prm[_replay.P_DTAU] = self.preview.dtau
+        prm[_replay.P_BLEND] = self.blend
+        prm[_replay.P_FORM] = float(self._form_code)
+        width = _replay.point_workspace_width(float(self._dom_hi[2]), self.dt)
+        return (np.empty((1, 3)), pr.ROFF, pr.PT, pr.STEP,
+                np.ascontiguousarray(self._mask_est[0]), prm,
+                np.zeros((_replay.N_POINT_WS, width)), np.empty(10))
 
     def replay(self, x: Any) -> list[dict[str, np.ndarray]]:
         """The replay at one θ, per record: δ̂_sw, residual r, vehicle-channel errors, masks."""
