@@ -931,14 +931,42 @@ def _commands_tangent_point(PT, STEP, i0, nb, form, Tp, Th, td, blend, dtau, dt,
 
 @njit(**_INLINE)
 def _delayed_tangent_point(h, hp, hq, o, k0, nb, d, m, oma, dt, U, D, DP, DQ, DT):
-    """:func:`_delayed_tangent`, the same numbers bit for bit; m < 0 stands for an integer
+    """:func:`_delayed_tangent` with the lag's input products formed here, in the loop over
+    samples that vectorises: U = (1 − α) ĉ, D = ĉ, DP, DQ, DT = (1 − α) ∂ĉ/∂(T_p, T_h, t_d)
+    (the products the lag recursion of :func:`_jac_chunk` forms, the same bits).
+
+    m > 0: the shifted path of :func:`_delayed_tangent`; m < 0 stands for an integer
     d = −m, where ⌊k − d⌋ = k − d exactly: the general path's stencil then is the history at
-    the fixed offset −m (contiguous loads) with parameter 0.0, and its ∂t/∂t_d division by dt
-    is kept (the shifted path's multiplication by 1/dt differs in the last bits)."""
-    if m >= 0:
-        _delayed_tangent(h, hp, hq, o, k0, nb, d, m, oma, dt, U, D, DP, DQ, DT)
+    the fixed offset −m (contiguous loads) with parameter 0.0, and the general path's division
+    by dt in ∂t/∂t_d is kept (the shifted path's multiplication by 1/dt differs in the last
+    bits); m = 0: the general path.
+    """
+    if m > 0:
+        inv_dt = 1.0 / dt
+        b = o - m
+    elif m < 0:
+        inv_dt = 0.0
+        b = o + m
+    else:
+        for kk in range(nb):
+            k = k0 + kk
+            q = k - d
+            j = math.floor(q)
+            t = q - j
+            b = o + j - k0
+            c0 = h[b - 1]
+            c1 = h[b]
+            c2 = h[b + 1]
+            c3 = h[b + 2]
+            v = K.catmull_rom(c0, c1, c2, c3, t)
+            U[kk] = oma * v
+            D[kk] = v
+            DP[kk] = oma * K.catmull_rom(hp[b - 1], hp[b], hp[b + 1], hp[b + 2], t)
+            dq = K.catmull_rom(hq[b - 1], hq[b], hq[b + 1], hq[b + 2], t)
+            DQ[kk] = oma * dq
+            DT[kk] = oma * (dq - catmull_rom_dt(c0, c1, c2, c3, t) / dt)
         return
-    b = o + m
+    mm = o - b
     h0 = h[b - 1:b - 1 + nb]
     h1 = h[b:b + nb]
     h2 = h[b + 1:b + 1 + nb]
@@ -951,17 +979,30 @@ def _delayed_tangent_point(h, hp, hq, o, k0, nb, d, m, oma, dt, U, D, DP, DQ, DT
     q1 = hq[b:b + nb]
     q2 = hq[b + 1:b + 1 + nb]
     q3 = hq[b + 2:b + 2 + nb]
+    if m > 0:
+        for kk in range(nb):
+            k = k0 + kk
+            q = k - d
+            t = q - (k - mm)
+            v = K.catmull_rom(h0[kk], h1[kk], h2[kk], h3[kk], t)
+            U[kk] = oma * v
+            D[kk] = v
+            DP[kk] = oma * K.catmull_rom(p0[kk], p1[kk], p2[kk], p3[kk], t)
+            dq = K.catmull_rom(q0[kk], q1[kk], q2[kk], q3[kk], t)
+            DQ[kk] = oma * dq
+            DT[kk] = oma * (dq - catmull_rom_dt(h0[kk], h1[kk], h2[kk], h3[kk], t) * inv_dt)
+        return
     for kk in range(nb):
         k = k0 + kk
         q = k - d
-        t = q - (k + m)
+        t = q - (k - mm)
         v = K.catmull_rom(h0[kk], h1[kk], h2[kk], h3[kk], t)
         U[kk] = oma * v
         D[kk] = v
-        DP[kk] = K.catmull_rom(p0[kk], p1[kk], p2[kk], p3[kk], t)
+        DP[kk] = oma * K.catmull_rom(p0[kk], p1[kk], p2[kk], p3[kk], t)
         dq = K.catmull_rom(q0[kk], q1[kk], q2[kk], q3[kk], t)
-        DQ[kk] = dq
-        DT[kk] = dq - catmull_rom_dt(h0[kk], h1[kk], h2[kk], h3[kk], t) / dt
+        DQ[kk] = oma * dq
+        DT[kk] = oma * (dq - catmull_rom_dt(h0[kk], h1[kk], h2[kk], h3[kk], t) / dt)
 
 
 @njit(**_NO_NRT)
@@ -1035,12 +1076,37 @@ def jacobian_point_kernel(TH, ROFF, PT, STEP, M0, PRM, WS, OUT):
                 hq[kk] = hq[nb + kk]
             DSW = STEP[S_DSW, i0:i0 + nb]
             W0 = M0[i0:i0 + nb]
+            ones = True
+            for kk in range(nb):
+                ones &= W0[kk] == 1.0
+            if ones:
+                # every weight is 1.0: w·v = v exactly (also for ±0, ±inf, NaN), so the
+                # products by the weight are left out; j_i = −x_i enters through exact sign
+                # identities: r·(−a) = −(r·a), (−a)(−b) = a·b, n + (−v) = n − v
+                for kk in range(nb):
+                    xo = x
+                    x = alpha * x + U[kk]
+                    xp = alpha * xp + DP[kk]
+                    xh = alpha * xh + DQ[kk] + dal * (xo - D[kk])
+                    xt = alpha * xt + DT[kk]
+                    r = DSW[kk] - x
+                    n0 += r * r
+                    n1 -= r * xp
+                    n2 -= r * xh
+                    n3 -= r * xt
+                    n4 += xp * xp
+                    n5 += xp * xh
+                    n6 += xp * xt
+                    n7 += xh * xh
+                    n8 += xh * xt
+                    n9 += xt * xt
+                continue
             for kk in range(nb):
                 xo = x
                 x = alpha * x + U[kk]
-                xp = alpha * xp + oma * DP[kk]
-                xh = alpha * xh + oma * DQ[kk] + dal * (xo - D[kk])
-                xt = alpha * xt + oma * DT[kk]
+                xp = alpha * xp + DP[kk]
+                xh = alpha * xh + DQ[kk] + dal * (xo - D[kk])
+                xt = alpha * xt + DT[kk]
                 r = DSW[kk] - x
                 w0 = W0[kk]
                 j0 = -xp
