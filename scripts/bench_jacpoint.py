@@ -90,6 +90,49 @@ def _keys(d) -> list[str]:
     return sorted({k.rsplit(".", 1)[0] for k in d if k.endswith(".x") and ".iv." not in k})
 
 
+def _time_calls(obj, X, rounds):
+    """Per-call times [ns] (rounds, P) of main's normal_equations_point path and of this
+    one's, interleaved call by call."""
+    from fatigue_sim.identification import _replay
+
+    obj.normal_equations_point(X[0])  # compile / buffers
+    XB = np.empty((1, 3))
+    args = obj._jacobian_args(XB, np.empty((1, 3, 10)), np.empty((1, 3)), obj._dummy4,
+                              paper=False, want_res=False, parallel=False)
+    kernel = _replay.jacobian_kernel_serial
+    kernel(*args)
+    NE, SSE = args[-2], args[-1]
+    iu = np.array([[4, 5, 6], [5, 7, 8], [6, 8, 9]])
+    lo, hi = obj._dom_lo, obj._dom_hi
+
+    def main_point(x):
+        # normal_equations_point of main at b692d89: the general kernel on 21 arguments
+        x0, x1, x2 = float(x[0]), float(x[1]), float(x[2])
+        if not (lo[0] <= x0 <= hi[0] and lo[1] <= x1 <= hi[1] and lo[2] <= x2 <= hi[2]):
+            raise ValueError("outside the domain")
+        XB[0, 0] = x0
+        XB[0, 1] = x1
+        XB[0, 2] = x2
+        kernel(*args)
+        ne = NE[0, 0]
+        return float(SSE[0, 0]), ne[1:4].copy(), ne[iu]
+
+    clock = time.perf_counter_ns
+    ta = np.empty((rounds, X.shape[0]))
+    tb = np.empty((rounds, X.shape[0]))
+    point = obj.normal_equations_point
+    for rd in range(rounds):
+        for i, x in enumerate(X):  # interleaved call by call: A, B, A, B, ...
+            t0 = clock()
+            main_point(x)
+            t1 = clock()
+            point(x)
+            t2 = clock()
+            ta[rd, i] = t1 - t0
+            tb[rd, i] = t2 - t1
+    return ta, tb
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("mode", choices=("collect", "check", "bench"))
@@ -132,7 +175,6 @@ def main() -> None:
         print(f"{n_pts} recorded points re-evaluated, {n_bad} differ")
         raise SystemExit(1 if bad or n_bad else 0)
     # bench
-    from fatigue_sim.identification import _replay
     for key in _keys(old):
         X = old[f"{key}.x"]
         if not X.shape[0]:
@@ -140,36 +182,14 @@ def main() -> None:
         X = X[np.linspace(0, X.shape[0] - 1, min(a.points, X.shape[0])).astype(int)]
         obj = _objective(a.dataset, key)
         n = obj.n_steps
-        obj.normal_equations_point(X[0])  # compile / buffers
-        XB = np.empty((1, 3))
-        args = obj._jacobian_args(XB, np.empty((1, 3, 10)), np.empty((1, 3)), obj._dummy4,
-                                  paper=False, want_res=False, parallel=False)
-        kernel = _replay.jacobian_kernel_serial
-        kernel(*args)
-
-        def general():
-            for x in X:
-                XB[0] = x
-                kernel(*args)
-
-        def point():
-            for x in X:
-                obj.normal_equations_point(x)
-
-        ta, tb = [], []
-        for _ in range(a.rounds):
-            t0 = time.perf_counter()
-            general()
-            ta.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            point()
-            tb.append(time.perf_counter() - t0)
-        ma = np.median(ta) / X.shape[0]
-        mb = np.median(tb) / X.shape[0]
-        print(f"{key}: {n} samples; general kernel {ma * 1e6:.1f} us/call "
-              f"({ma / n * 1e9:.2f} ns/sample); normal_equations_point {mb * 1e6:.1f} us/call "
-              f"({mb / n * 1e9:.2f} ns/sample); ratio {ma / mb:.2f}", flush=True)
-
+        ta, tb = _time_calls(obj, X, a.rounds)
+        ma = np.median(ta) * 1e-9
+        mb = np.median(tb) * 1e-9
+        print(f"{key}: {n} samples, {X.shape[0]} points x {a.rounds} rounds; before "
+              f"{ma * 1e6:.1f} us/call ({ma / n * 1e9:.2f} ns/sample, fastest "
+              f"{ta.min() * 1e-3:.1f} us); after {mb * 1e6:.1f} us/call "
+              f"({mb / n * 1e9:.2f} ns/sample, fastest {tb.min() * 1e-3:.1f} us); "
+              f"median of per-pair ratios {np.median(ta / tb):.2f}", flush=True)
 
 if __name__ == "__main__":
     main()
