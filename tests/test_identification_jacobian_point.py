@@ -57,8 +57,8 @@ def road():
 
 @pytest.fixture(scope="module")
 def rec_const(road):
-    return simulate(road, CAR, DriverParams(1.35, 0.15, 0.30, math.radians(1.0)), duration=15.0,
-                    seed=3)
+    return simulate(road, CAR, DriverParams(1.35, 0.15, 0.30, math.radians(1.0)), speed=11.0,
+                    duration=15.0, seed=3)
 
 
 @pytest.fixture(scope="module")
@@ -69,8 +69,16 @@ def rec_vary(road):
                     duration=15.0, seed=4)
 
 
+def _flags(obj):
+    return obj._jacobian_point_args()[5]
+
+
 def test_constant_speed_neural(rec_const):
     obj = ReplayObjective(rec_const, vehicle=CAR)
+    fl = _flags(obj)
+    assert fl.size == -(-obj.n_steps // _replay.BLOCK)
+    assert np.all(fl & _replay.F_UNIFORM)  # the gains are hoisted in every block
+    assert not fl[0] & _replay.F_UNIT and np.any(fl & _replay.F_UNIT)  # the 2-s warm-up
     _check(obj, _points(obj))
 
 
@@ -79,6 +87,7 @@ def test_varying_speed_and_fractional_weights(rec_vary):
     obj = ReplayObjective(rec_vary, vehicle=CAR,
                           config=ObjectiveConfig(kind="ml", min_speed=12.0, holdout=0.2))
     assert 0 < obj._mask_est[0].sum() < obj._mask_est.shape[1]
+    assert not np.any(_flags(obj) & _replay.F_UNIFORM)
     _check(obj, _points(obj, seed=2))
 
 
@@ -88,9 +97,10 @@ def test_correction_form(rec_const, rec_vary):
         _check(obj, _points(obj, n=6, seed=3))
 
 
-def test_pooled_records(rec_const, rec_vary):
-    obj = ReplayObjective([rec_const, rec_vary], vehicle=CAR)
-    assert obj.n_records == 2
+def test_pooled_records(road, rec_const, rec_vary):
+    rec_road = simulate(road, CAR, DriverParams(1.2, 0.1, 0.2, 0.01), duration=12.0, seed=6)
+    obj = ReplayObjective([rec_const, rec_vary, rec_road], vehicle=CAR)
+    assert obj.n_records == 3
     _check(obj, _points(obj, n=6, seed=4))
 
 
@@ -140,9 +150,9 @@ def test_workspace_width_covers_the_domain(rec_const):
     obj = ReplayObjective(rec_const, vehicle=CAR)
     call = obj._jacobian_point_args()
     d_max = float(obj._dom_hi[2]) / obj.dt
-    assert call[6].shape == (_replay.N_POINT_WS, _replay.point_workspace_width(
+    assert call[7].shape == (_replay.N_POINT_WS, _replay.point_workspace_width(
         float(obj._dom_hi[2]), obj.dt))
-    assert call[6].shape[1] >= int(math.ceil(d_max)) + 4 + _replay.BLOCK
+    assert call[7].shape[1] >= int(math.ceil(d_max)) + 4 + _replay.BLOCK
     x = np.array([1.2, 0.1, float(obj.domain[2, 1])])  # the longest delay
     f, g, A = obj.normal_equations_point(x)
     rf, rg, rA = obj.normal_equations(x[None, :])

@@ -881,13 +881,45 @@ def point_workspace_width(td_max, dt):
     return int(math.ceil(td_max / dt)) + 5 + BLOCK
 
 
+F_UNIFORM, F_UNIT = 1, 2  # bits of jacobian_point_kernel's per-block flags
+
+
+def n_point_blocks(ROFF):
+    """Blocks of ``BLOCK`` samples of the records ROFF (each record starts a block)."""
+    return int(sum(-(-int(ROFF[j + 1] - ROFF[j]) // BLOCK) for j in range(len(ROFF) - 1)))
+
+
+@njit(**_JIT)
+def point_block_flags(ROFF, STEP, M0, FLAGS):
+    """FLAGS[b] of the blocks of :func:`jacobian_point_kernel` (records in order, blocks of
+    ``BLOCK`` samples from each record's start): ``F_UNIFORM`` when (G_ay, T1, Ty1) is the same
+    at every sample of the block (:func:`_uniform`), ``F_UNIT`` when every δ_sw weight is 1.0.
+    They depend on the objective only, so they are computed once, not per call."""
+    b = 0
+    for j in range(ROFF.shape[0] - 1):
+        a = ROFF[j]
+        n = ROFF[j + 1] - a
+        for k0 in range(0, n, BLOCK):
+            nb = min(BLOCK, n - k0)
+            i0 = a + k0
+            f = F_UNIFORM if _uniform(STEP, i0, nb) else 0
+            ones = True
+            for kk in range(i0, i0 + nb):
+                ones &= M0[kk] == 1.0
+            if ones:
+                f |= F_UNIT
+            FLAGS[b] = f
+            b += 1
+
+
 @njit(**_INLINE)
 def _commands_tangent_point(PT, STEP, i0, nb, form, Tp, Th, td, blend, dtau, dt, C, CP, CQ,
-                            ysp, yspp):
+                            ysp, yspp, uniform):
     """:func:`_commands_tangent`, the same numbers bit for bit, with the neural form's gains
-    computed once per block when the speed is constant over it (:func:`_uniform`): T_q1, K0,
-    the output gain and eq. 3's w4 depend on the sample only through (G_ay, T1, Ty1)."""
-    if form != K.FORM_NEURAL or not _uniform(STEP, i0, nb):
+    computed once per block when the speed is constant over it (``uniform``, :func:`_uniform`
+    of the block): T_q1, K0, the output gain and eq. 3's w4 depend on the sample only through
+    (G_ay, T1, Ty1)."""
+    if form != K.FORM_NEURAL or not uniform:
         return _commands_tangent(PT, STEP, i0, nb, form, Tp, Th, td, blend, dtau, dt, C, CP, CQ,
                                  ysp, yspp)
     jm, j, t = _profile_rows(PT, Tp, dtau)
@@ -1006,14 +1038,15 @@ def _delayed_tangent_point(h, hp, hq, o, k0, nb, d, m, oma, dt, U, D, DP, DQ, DT
 
 
 @njit(**_NO_NRT)
-def jacobian_point_kernel(TH, ROFF, PT, STEP, M0, PRM, WS, OUT):
+def jacobian_point_kernel(TH, ROFF, PT, STEP, M0, FLAGS, PRM, WS, OUT):
     """:func:`jacobian_kernel` of one candidate TH (1, 3) on the δ_sw channel only (ML objective,
     no per-sample output): OUT (10,) = NE[0, 0], bit for bit; OUT[0] is also SSE[0, 0].
 
     The inputs that do not change between calls are few arrays prepared once per objective:
-    ROFF, PT, STEP as there, M0 (N,) the δ_sw cost weights, PRM = (dt, dtau, blend, form)
-    (``P_*``) and the workspace WS (``N_POINT_WS``, ≥ :func:`point_workspace_width`), so the
-    call unboxes eight arguments instead of twenty-one and allocates nothing.
+    ROFF, PT, STEP as there, M0 (N,) the δ_sw cost weights, FLAGS the per-block flags of
+    :func:`point_block_flags`, PRM = (dt, dtau, blend, form) (``P_*``) and the workspace WS
+    (``N_POINT_WS``, ≥ :func:`point_workspace_width`), so the call unboxes nine arguments
+    instead of twenty-one and allocates nothing.
     """
     dt = PRM[P_DT]
     dtau = PRM[P_DTAU]
@@ -1046,6 +1079,7 @@ def jacobian_point_kernel(TH, ROFF, PT, STEP, M0, PRM, WS, OUT):
     n7 = 0.0
     n8 = 0.0
     n9 = 0.0
+    blk = 0
     for j in range(ROFF.shape[0] - 1):
         a = ROFF[j]
         n = ROFF[j + 1] - a
@@ -1066,9 +1100,12 @@ def jacobian_point_kernel(TH, ROFF, PT, STEP, M0, PRM, WS, OUT):
         for k0 in range(0, n, BLOCK):
             nb = min(BLOCK, n - k0)
             i0 = a + k0
+            flags = FLAGS[blk]
+            blk += 1
             ysp, yspp = _commands_tangent_point(PT, STEP, i0, nb, form, Tp, Th, td, blend,
                                                 dtau, dt, h[W:W + nb], hp[W:W + nb],
-                                                hq[W:W + nb], ysp, yspp)
+                                                hq[W:W + nb], ysp, yspp,
+                                                (flags & F_UNIFORM) != 0)
             _delayed_tangent_point(h, hp, hq, W, k0, nb, d, m, oma, dt, U, D, DP, DQ, DT)
             for kk in range(W):
                 h[kk] = h[nb + kk]
@@ -1076,10 +1113,7 @@ def jacobian_point_kernel(TH, ROFF, PT, STEP, M0, PRM, WS, OUT):
                 hq[kk] = hq[nb + kk]
             DSW = STEP[S_DSW, i0:i0 + nb]
             W0 = M0[i0:i0 + nb]
-            ones = True
-            for kk in range(nb):
-                ones &= W0[kk] == 1.0
-            if ones:
+            if flags & F_UNIT:
                 # every weight is 1.0: w·v = v exactly (also for ±0, ±inf, NaN), so the
                 # products by the weight are left out; j_i = −x_i enters through exact sign
                 # identities: r·(−a) = −(r·a), (−a)(−b) = a·b, n + (−v) = n − v

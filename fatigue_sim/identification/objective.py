@@ -675,7 +675,7 @@ class ReplayObjective:
         numbers bit for bit, on a lean call path for the many single-point calls of least
         squares and the profile likelihood: the domain check on three scalars and
         ``_replay.jacobian_point_kernel`` (the general kernel's arithmetic for one point and the
-        δ_sw channel) with its eight arguments, workspace and output kept between calls (per
+        δ_sw channel) with its nine arguments, workspace and output kept between calls (per
         thread).
         """
         x0, x1, x2 = float(x[0]), float(x[1]), float(x[2])
@@ -695,16 +695,18 @@ class ReplayObjective:
 
     def _jacobian_point_args(self) -> tuple[Any, ...]:
         """The arguments of ``_replay.jacobian_point_kernel``: (X (1, 3) to fill, ROFF, PT,
-        STEP, δ_sw weights, (dt, dtau, blend, form), workspace, output (10,))."""
+        STEP, δ_sw weights, per-block flags, (dt, dtau, blend, form), workspace, output (10,))."""
         pr = self._prep
+        m0 = np.ascontiguousarray(self._mask_est[0])
+        flags = np.empty(_replay.n_point_blocks(pr.ROFF), dtype=np.int64)
+        _replay.point_block_flags(pr.ROFF, pr.STEP, m0, flags)
         prm = np.empty(4)
         prm[_replay.P_DT] = self.dt
         prm[_replay.P_DTAU] = self.preview.dtau
         prm[_replay.P_BLEND] = self.blend
         prm[_replay.P_FORM] = float(self._form_code)
         width = _replay.point_workspace_width(float(self._dom_hi[2]), self.dt)
-        return (np.empty((1, 3)), pr.ROFF, pr.PT, pr.STEP,
-                np.ascontiguousarray(self._mask_est[0]), prm,
+        return (np.empty((1, 3)), pr.ROFF, pr.PT, pr.STEP, m0, flags, prm,
                 np.zeros((_replay.N_POINT_WS, width)), np.empty(10))
 
     def replay(self, x: Any) -> list[dict[str, np.ndarray]]:
