@@ -876,16 +876,18 @@ P_DT, P_DTAU, P_BLEND, P_FORM = range(4)  # entries of jacobian_point_kernel's P
 N_POINT_WS = 8  # rows of its workspace: h, hp, hq (histories), U, D, DP, DQ, DT
 
 
-def point_workspace_width(td_max, dt):
-    """Columns of :func:`jacobian_point_kernel`'s workspace for delays t_d ≤ ``td_max`` [s]."""
+def point_workspace_width(td_max: float, dt: float) -> int:
+    """Columns of :func:`jacobian_point_kernel`'s workspace for delays t_d ≤ ``td_max`` [s] at
+    the sample period ``dt`` [s]: the longest history window ⌈t_d/dt⌉ + 4, one spare, a block."""
     return int(math.ceil(td_max / dt)) + 5 + BLOCK
 
 
 F_UNIFORM, F_UNIT = 1, 2  # bits of jacobian_point_kernel's per-block flags
 
 
-def n_point_blocks(ROFF):
-    """Blocks of ``BLOCK`` samples of the records ROFF (each record starts a block)."""
+def n_point_blocks(ROFF: np.ndarray) -> int:
+    """Blocks of ``BLOCK`` samples of the records with offsets ROFF (each record starts a
+    block): the length of :func:`point_block_flags`' FLAGS."""
     return int(sum(-(-int(ROFF[j + 1] - ROFF[j]) // BLOCK) for j in range(len(ROFF) - 1)))
 
 
