@@ -165,6 +165,87 @@ class CMAESOptions:
         check_scalar("tolfun", self.tolfun, 0.0, 1.0)
 
 
+class _LeanBoxRepair:
+    """pycma's ``BoundTransform.repair`` of one solution, on Python floats: the same numbers.
+
+    pycma maps every sampled solution into the box with
+    ``BoxConstraintsLinQuadTransformation.__call__``: five masked numpy updates (periodic shift,
+    two reflections, the two quadratic margins) on a D-vector, ~25 µs of numpy dispatch per
+    solution for D = 3 — a tenth of a CMA-ES run on the ML objective. This applies the same
+    IEEE operations in the same order per coordinate (elementwise float64 arithmetic is the
+    same whether numpy or Python performs it; ``**2`` is a square, the periodic shift's floor
+    division is numpy's own), so it returns the same bits. Like pycma it returns ``x`` itself
+    when no coordinate needed a change and a new array otherwise. Anything but a float64
+    vector of the transformation's length goes to pycma's own method, and
+    :func:`_lean_repair` installs it only after it reproduced pycma on points in every
+    branch (so another pycma version with another transformation keeps its own).
+    """
+
+    def __init__(self, handler: Any, dim: int) -> None:
+        tf = handler.bounds_tf
+        if len(tf._lb) != dim:  # what pycma's first call of the transformation does
+            tf.initialize(dim)
+        self._orig = handler.repair
+        self._n = len(tf._lb)
+        self._coef = [(float(lb), float(ub), float(al), float(au)) for lb, ub, al, au in
+                      zip(tf._lb, tf._ub, tf._al, tf._au)]
+
+    def __call__(self, x: Any, copy_if_changed: bool = True) -> Any:
+        if (type(x) is not np.ndarray or x.dtype != np.float64 or x.ndim != 1
+                or x.shape[0] != self._n or not copy_if_changed):
+            return self._orig(x, copy_if_changed)
+        vals = x.tolist()
+        changed = False
+        for i, (lb, ub, al, au) in enumerate(self._coef):
+            y = vals[i]
+            w = (ub - lb) / 2.0
+            if y < lb - 2 * al - w or y > ub + 2 * au + w:
+                r = 2 * (ub - lb + al + au)
+                s = lb - 2 * al - w
+                y = y - r * float(np.floor_divide(y - s, r))
+                changed = True
+            if y > ub + au:
+                y = y - 2 * (y - ub - au)
+                changed = True
+            if y < lb - al:
+                y = y + 2 * (lb - al - y)
+                changed = True
+            if y < lb + al:
+                t = y - (lb - al)
+                y = lb + t * t / 4 / al
+                changed = True
+            if y > ub - au:
+                t = y - (ub + au)
+                y = ub - t * t / 4 / au
+                changed = True
+            vals[i] = y
+        return np.array(vals) if changed else x
+
+
+def _lean_repair(es: Any) -> None:
+    """Give the pycma instance ``es`` the lean repair of :class:`_LeanBoxRepair` if its
+    boundary handler is pycma's linear-quadratic box transformation and the lean version
+    reproduces it bit for bit on points in every branch; otherwise leave it unchanged."""
+    from cma.boundary_handler import BoundTransform
+    from cma.transformations import BoxConstraintsLinQuadTransformation
+
+    bh = es.boundary_handler
+    if type(bh) is not BoundTransform or \
+            type(bh.bounds_tf) is not BoxConstraintsLinQuadTransformation:
+        return
+    lean = _LeanBoxRepair(bh, int(es.N_pheno))
+    n = lean._n
+    probe = np.array([-7.3, -1.2, -0.6, -0.31, -0.1, -0.05, -0.02, 0.0, 0.01, 0.05, 0.3, 0.5,
+                      0.94, 0.97, 1.0, 1.03, 1.08, 1.2, 1.6, 2.4, 9.1, 1e-17, 1 - 1e-16])
+    for k in range(probe.size):
+        x = np.resize(np.roll(probe, k), n).astype(float)
+        a = np.asarray(bh.repair(x.copy()))
+        b = lean(x.copy())
+        if a.tobytes() != b.tobytes():
+            return
+    bh.repair = lean
+
+
 @register_identifier
 class CMAES(Identifier):
     """CMA-ES through pycma's ask/tell; every draw from the problem's rng."""
@@ -191,6 +272,7 @@ class CMAES(Identifier):
                     opts.update({"tolx": 1e-13, "tolfun": 0.0, "tolfunhist": 0.0,
                                  "tolstagnation": 10**9, "tolflatfitness": 10**9})
                 es = cma.CMAEvolutionStrategy(np.clip(start, 0.0, 1.0), o.sigma0, opts)
+                _lean_repair(es)  # the same numbers, less numpy dispatch
                 while not es.stop():
                     Z = es.ask()
                     if len(Z) > problem.remaining:

@@ -1,0 +1,83 @@
+"""Issue 13, round 4: the lean paths of the CMA-ES/ML pipeline give pycma's and the old
+code's numbers bit for bit."""
+
+from __future__ import annotations
+
+import cma
+import numpy as np
+import pytest
+
+from fatigue_sim.identification.baselines import _lean_repair, _LeanBoxRepair
+
+
+def _es(bounds: list, dim: int = 3) -> cma.CMAEvolutionStrategy:
+    b = np.broadcast_to(np.asarray(bounds, dtype=float).T, (dim, 2))
+    return cma.CMAEvolutionStrategy(b.mean(axis=1), 0.25,
+                                    {"bounds": bounds, "verbose": -9, "seed": 1})
+
+
+@pytest.mark.parametrize("bounds", [[0.0, 1.0], [[-2.0, 0.0, 3.0], [5.0, 0.1, 3.5]]])
+def test_lean_repair_is_pycmas_bit_for_bit(bounds: list) -> None:
+    es = _es(bounds)
+    orig = es.boundary_handler.repair
+    lean = _LeanBoxRepair(es.boundary_handler, 3)
+    assert lean._n == 3
+    rng = np.random.default_rng(7)
+    # every branch: far outside (periodic shift), reflections, both margins, inside, exact
+    # bounds, huge values, signed zeros
+    X = np.concatenate([rng.normal(0.5, s, (4000, 3)) for s in (0.05, 0.3, 1.0, 10.0, 1e6)])
+    X = np.concatenate([X, np.array([[0.0, 1.0, -0.0], [0.05, 0.95, 1.05], [-0.05, 1.1, -1.6],
+                                     [np.nextafter(0.05, 1), np.nextafter(0.95, 0), 0.5]])])
+    n_changed = 0
+    calls = []
+    lean._orig = lambda *a: calls.append(a) or orig(*a)  # counts the fall-backs
+    for x in X:
+        a = np.asarray(orig(x.copy()))
+        b = lean(x.copy())
+        assert a.tobytes() == b.tobytes(), (x, a, b)
+        assert b.dtype == np.float64 and b.shape == (3,)
+        n_changed += not np.array_equal(b, x)
+    assert n_changed > 1000  # the margins and reflections were exercised
+    assert not calls  # every one on the lean path
+    # unchanged → the same object (as pycma), changed → a new array; x never modified
+    x = np.array([0.5, 0.5, 0.5]) if bounds == [0.0, 1.0] else np.array([1.0, 0.05, 3.25])
+    assert lean(x) is x
+    y = np.array([1.2, -0.3, 0.5])
+    y0 = y.copy()
+    assert lean(y) is not y and np.array_equal(y, y0)
+    # other inputs go to pycma's method
+    assert np.asarray(lean([0.2, 1.3, -0.1])).tolist() == np.asarray(
+        orig([0.2, 1.3, -0.1])).tolist()
+
+
+def test_lean_repair_installed_only_on_the_box_transform() -> None:
+    es = _es([0.0, 1.0])
+    _lean_repair(es)
+    assert isinstance(es.boundary_handler.repair, _LeanBoxRepair)
+    assert es.boundary_handler.repair._n == 3
+    es2 = cma.CMAEvolutionStrategy(np.full(3, 0.5), 0.25, {"verbose": -9, "seed": 1})
+    before = es2.boundary_handler.repair
+    _lean_repair(es2)  # no bounds: BoundNone, left alone
+    assert es2.boundary_handler.repair == before
+
+
+def test_cma_run_identical_with_lean_repair() -> None:
+    """A whole pycma run (ask/tell, restarts' stop dicts) with and without the lean repair."""
+    def run(lean: bool) -> tuple:
+        rng = np.random.default_rng(3)
+        es = cma.CMAEvolutionStrategy(np.array([0.02, 0.97, 0.5]), 0.4,
+                                      {"bounds": [0.0, 1.0], "popsize": 7, "verbose": -9,
+                                       "seed": np.nan, "maxfevals": 3000,
+                                       "randn": lambda *s: rng.standard_normal(s)})
+        if lean:
+            _lean_repair(es)
+        xs = []
+        while not es.stop():
+            Z = es.ask()
+            Z2 = np.asarray(Z)
+            f = ((Z2 - np.array([0.0, 1.0, 0.3])) ** 2 @ np.array([1.0, 30.0, 0.1])).tolist()
+            es.tell(Z, f)
+            xs.append(Z2.tobytes())
+        return xs, dict(es.stop()), es.mean.tobytes(), es.sigma
+
+    assert run(True) == run(False)
