@@ -134,20 +134,36 @@ class IntervalCounter(EvaluationCounter):
         X = np.asarray(X, dtype=float)
         if X.shape != (1, 3) or self.stopped_by_callback or self.callback is not None:
             return super().gauss_newton(X)
-        key = X.tobytes()
+        f, g, A = self._point(X[0], X.tobytes())
+        return np.array([f]), g[None, :].copy(), A[None, :, :].copy()
+
+    def _point(self, x: np.ndarray, key: bytes) -> tuple[float, np.ndarray, np.ndarray]:
         hit = self._seen.get(key)
         if hit is None:
-            hit = self._obj.normal_equations_point(X[0])
-            self._seen[key] = hit
+            f, g, A = self._obj.normal_equations_point(x)
+            g.flags.writeable = False  # stored and handed out by terms_point: never changed
+            A.flags.writeable = False
+            hit = self._seen[key] = (f, g, A)
             self.n_replayed += 1
-        f, g, A = hit
+        f = hit[0]
         # EvaluationCounter._record's lean path (no history, no callback) for one point
         self.n_evals += 4
         self.n_batches += 1
         if f < self.best_f:  # a NaN or inf RSS never is
             self.best_f = f
-            self.best_x = np.array(X[0], dtype=float)
-        return np.array([f]), g[None, :].copy(), A[None, :, :].copy()
+            self.best_x = np.array(x, dtype=float)
+        return hit
+
+    def terms_point(self, x: Any) -> tuple[float, np.ndarray, np.ndarray]:
+        """:meth:`gauss_newton` of one point x (3,) as (RSS, g (3,), A (3, 3)): the same
+        numbers and the same counting, without packing them into populations of one and
+        unpacking them again (the thousands of single-point calls of least squares and the
+        profile walks). g and A are the stored arrays, read-only."""
+        x = np.asarray(x, dtype=float)
+        if x.shape != (3,) or self.stopped_by_callback or self.callback is not None:
+            f, g, A = self.gauss_newton(x[None, :])
+            return float(f[0]), g[0], A[0]
+        return self._point(x, x.tobytes())
 
 
 def interval_counter(obj: ReplayObjective) -> EvaluationCounter:
@@ -203,6 +219,21 @@ def bounded_lm(terms: Callable[[np.ndarray], tuple[float, np.ndarray, np.ndarray
     return x, f
 
 
+def _terms_point(c: EvaluationCounter) -> Callable[[np.ndarray], tuple[float, np.ndarray,
+                                                                        np.ndarray]]:
+    """``x (3,) -> (f, g (3,), A (3, 3))`` of the counter: :meth:`IntervalCounter.terms_point`,
+    or its population-of-one ``gauss_newton`` for another counter."""
+    tp = getattr(c, "terms_point", None)
+    if tp is not None:
+        return tp
+
+    def point(x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        f, g, A = c.gauss_newton(np.asarray(x, dtype=float)[None, :])
+        return float(f[0]), g[0], A[0]
+
+    return point
+
+
 def ml_refine(obj: ReplayObjective, x: np.ndarray, bounds: np.ndarray, *, max_nfev: int = 200,
               tol: float = 1e-15, counter: EvaluationCounter | None = None,
               method: str = "trf") -> tuple[np.ndarray, float, int]:
@@ -220,10 +251,12 @@ def ml_refine(obj: ReplayObjective, x: np.ndarray, bounds: np.ndarray, *, max_nf
     lo, hi = bounds[:, 0], bounds[:, 1]
     seen: dict[bytes, float] = {}
 
+    point = _terms_point(c)
+
     def terms(z: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-        f, g, A = c.gauss_newton(z[None, :])
-        seen[z.tobytes()] = float(f[0])
-        return float(f[0]), g[0], A[0]
+        f, g, A = point(z)
+        seen[z.tobytes()] = f
+        return f, g, A
 
     x = np.asarray(x, dtype=float)
     if method == "lm":
@@ -294,6 +327,8 @@ class _Profile:
         self._af = (float(self.a[self.free[0]]), float(self.a[self.free[1]]))
         self._ad = float(self.a[self.dep])
         self._box = tuple((float(bounds[j, 0]), float(bounds[j, 1])) for j in range(3))
+        self._point = _terms_point(c)
+        self._MT = M.T  # the same view M.T gives: the same matmul
 
     def theta(self, cval: float, z: np.ndarray) -> np.ndarray:
         """θ with the free coordinates z and g(θ) = cval."""
@@ -335,10 +370,12 @@ class _Profile:
         th[self.free[0]] = z0
         th[self.free[1]] = z1
         th[self.dep] = (cval - rest) / self._ad
-        X = np.array([[min(max(t, lo), hi) for t, (lo, hi) in zip(th, self._box)]])
-        f, g, A = self.c.gauss_newton(X)
-        M = self.M
-        return float(f[0]), M.T @ g[0], M.T @ A[0] @ M
+        (l0, h0), (l1, h1), (l2, h2) = self._box
+        x = np.array([min(max(th[0], l0), h0), min(max(th[1], l1), h1),
+                      min(max(th[2], l2), h2)])
+        f, g, A = self._point(x)
+        MT = self._MT
+        return f, MT @ g, MT @ A @ self.M
 
     def solve(self, cval: float, z0: np.ndarray, rtol: float = 1e-9
               ) -> tuple[float, np.ndarray]:
