@@ -81,3 +81,70 @@ def test_cma_run_identical_with_lean_repair() -> None:
         return xs, dict(es.stop()), es.mean.tobytes(), es.sigma
 
     assert run(True) == run(False)
+
+
+def _compressed_terms_general(f: float, g: np.ndarray, A: np.ndarray) -> tuple:
+    """compressed_terms as it was before its full-rank shortcut (the masked general path)."""
+    import math
+
+    lam, V = np.linalg.eigh(0.5 * (A + A.T))
+    tiny = max(float(lam[-1]), 0.0) * 1e-15
+    pos = lam > tiny
+    rt = np.zeros(g.size + 1)
+    Jt = np.zeros((g.size + 1, g.size))
+    s = np.sqrt(np.where(pos, lam, 0.0))
+    Jt[:-1] = s[:, None] * V.T
+    y = np.where(pos, (V.T @ g) / np.where(pos, s, 1.0), 0.0)
+    rt[:-1] = y
+    rt[-1] = math.sqrt(max(f - float(y @ y), 0.0))
+    return rt, Jt
+
+
+def test_compressed_terms_full_rank_shortcut_is_bit_identical() -> None:
+    from fatigue_sim.identification.baselines import compressed_terms
+
+    rng = np.random.default_rng(11)
+    n_full = 0
+    for k in range(3000):
+        m = 3 if k % 3 else 2  # full rank, and rank-deficient (J with 2 rows)
+        J = rng.normal(size=(m, 3)) * 10.0 ** rng.uniform(-6, 6, size=3)
+        r = rng.normal(size=m)
+        A, g = J.T @ J, J.T @ r
+        f = float(r @ r) * (1.0 + rng.random())  # ‖r‖² ≥ ‖r̃‖² (more residuals)
+        a, b = compressed_terms(f, g, A), _compressed_terms_general(f, g, A)
+        assert a[0].tobytes() == b[0].tobytes() and a[1].tobytes() == b[1].tobytes()
+        n_full += bool(np.linalg.eigvalsh(0.5 * (A + A.T))[0]
+                       > max(np.linalg.eigvalsh(A)[-1], 0) * 1e-15)
+    assert 1000 < n_full < 3000  # both paths taken
+
+
+def test_terms_point_is_gauss_newton_of_one_point() -> None:
+    import math
+
+    from fatigue_sim import DriverParams, Road, VehicleParams, simulate
+    from fatigue_sim.identification import ReplayObjective
+    from fatigue_sim.identification import uncertainty as UN
+
+    car = VehicleParams()
+    rec = simulate(Road.preset("large_curvature", seed=0), car,
+                   DriverParams(1.35, 0.15, 0.30, math.radians(1.0)), duration=10.0, seed=5)
+    obj = ReplayObjective(rec, vehicle=car)
+    a, b = UN.interval_counter(obj), UN.interval_counter(obj)
+    pts = [np.array([1.2, 0.1, 0.25]), np.array([1.35, 0.15, 0.30]), np.array([1.2, 0.1, 0.25])]
+    for x in pts:
+        f, g, A = a.terms_point(x)
+        F, G, AA = b.gauss_newton(x[None, :])
+        assert f == F[0] and g.tobytes() == G[0].tobytes() and A.tobytes() == AA[0].tobytes()
+        assert not g.flags.writeable and not A.flags.writeable  # the stored arrays
+        with pytest.raises(ValueError):
+            g[0] = 0.0
+    for attr in ("n_evals", "n_batches", "n_replayed", "best_f"):
+        assert getattr(a, attr) == getattr(b, attr)
+    assert a.best_x.tobytes() == b.best_x.tobytes() and a.n_replayed == 2
+    # the generic counter's fall-back gives the same numbers
+    plain = UN._terms_point(UN.EvaluationCounter(
+        lambda X: obj.sse(X, paper=False)[:, 0], UN._UNLIMITED, residuals=obj.raw_residuals,
+        gauss_newton=obj.normal_equations, keep_history=False))
+    f2, g2, A2 = plain(pts[0])
+    f, g, A = a.terms_point(pts[0])
+    assert f2 == f and g2.tobytes() == g.tobytes() and A2.tobytes() == A.tobytes()

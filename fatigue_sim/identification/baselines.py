@@ -267,7 +267,10 @@ class CMAES(Identifier):
                 start = x0u if (run == 0 and x0u is not None) else rng.random(D)
                 opts = {"bounds": [0.0, 1.0], "popsize": lam, "verbose": -9,
                         "randn": lambda *s: rng.standard_normal(s), "seed": np.nan,
-                        "maxfevals": problem.remaining, "tolx": o.tolx, "tolfun": o.tolfun}
+                        "maxfevals": problem.remaining, "tolx": o.tolx, "tolfun": o.tolfun,
+                        # pycma's default reads options from ./cma_signals.in in every
+                        # stop() (a stat per iteration; a stray file would change the run)
+                        "signals_filename": None}
                 if o.tight:
                     opts.update({"tolx": 1e-13, "tolfun": 0.0, "tolfunhist": 0.0,
                                  "tolstagnation": 10**9, "tolflatfitness": 10**9})
@@ -406,9 +409,16 @@ def compressed_terms(f: float, g: np.ndarray, A: np.ndarray) -> tuple[np.ndarray
     """
     lam, V = np.linalg.eigh(0.5 * (A + A.T))
     tiny = max(float(lam[-1]), 0.0) * 1e-15
-    pos = lam > tiny
     rt = np.zeros(g.size + 1)
     Jt = np.zeros((g.size + 1, g.size))
+    if lam[0] > tiny:  # every eigenvalue (ascending) kept: the masks below select nothing
+        s = np.sqrt(lam)
+        Jt[:-1] = s[:, None] * V.T
+        y = (V.T @ g) / s
+        rt[:-1] = y
+        rt[-1] = math.sqrt(max(f - float(y @ y), 0.0))
+        return rt, Jt
+    pos = lam > tiny
     s = np.sqrt(np.where(pos, lam, 0.0))
     Jt[:-1] = s[:, None] * V.T
     y = np.where(pos, (V.T @ g) / np.where(pos, s, 1.0), 0.0)
