@@ -148,3 +148,29 @@ def test_terms_point_is_gauss_newton_of_one_point() -> None:
     f2, g2, A2 = plain(pts[0])
     f, g, A = a.terms_point(pts[0])
     assert f2 == f and g2.tobytes() == g.tobytes() and A2.tobytes() == A.tobytes()
+
+
+def test_lean_repair_verdict_cached_and_mismatch_not_installed(monkeypatch) -> None:
+    from fatigue_sim.identification import baselines as BL
+
+    monkeypatch.setattr(BL, "_REPAIR_VERIFIED", {})
+    bounds = [[-2.0, 0.0, 3.0], [5.0, 0.1, 3.5]]
+    es = _es(bounds)
+    _lean_repair(es)  # probed on the box's own scale
+    assert isinstance(es.boundary_handler.repair, _LeanBoxRepair)
+    assert list(BL._REPAIR_VERIFIED.values()) == [True]
+    es2 = _es(bounds)
+    _lean_repair(es2)  # the cached verdict
+    assert isinstance(es2.boundary_handler.repair, _LeanBoxRepair)
+    # a lean version that disagrees with pycma anywhere is never installed
+    monkeypatch.setattr(BL, "_REPAIR_VERIFIED", {})
+    monkeypatch.setattr(_LeanBoxRepair, "__call__",
+                        lambda self, x, copy_if_changed=True: np.asarray(x) + 1e-12)
+    es3 = _es([0.0, 1.0])
+    orig = es3.boundary_handler.repair
+    _lean_repair(es3)
+    assert es3.boundary_handler.repair == orig
+    assert list(BL._REPAIR_VERIFIED.values()) == [False]
+    es4 = _es([0.0, 1.0])
+    _lean_repair(es4)
+    assert not isinstance(es4.boundary_handler.repair, _LeanBoxRepair)

@@ -235,15 +235,29 @@ def _lean_repair(es: Any) -> None:
         return
     lean = _LeanBoxRepair(bh, int(es.N_pheno))
     n = lean._n
+    lo, hi = (np.array([c[j] for c in lean._coef]) for j in (0, 1))
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        return  # probed on the box's scale below: finite boxes only (CMAES: the unit box)
+    key = (n, tuple(lean._coef))
+    if key in _REPAIR_VERIFIED:  # probed before in this process (each restart is a new es)
+        if _REPAIR_VERIFIED[key]:
+            bh.repair = lean
+        return
+    _REPAIR_VERIFIED[key] = False
     probe = np.array([-7.3, -1.2, -0.6, -0.31, -0.1, -0.05, -0.02, 0.0, 0.01, 0.05, 0.3, 0.5,
                       0.94, 0.97, 1.0, 1.03, 1.08, 1.2, 1.6, 2.4, 9.1, 1e-17, 1 - 1e-16])
     for k in range(probe.size):
-        x = np.resize(np.roll(probe, k), n).astype(float)
+        x = lo + np.resize(np.roll(probe, k), n) * (hi - lo)  # in units of the box
         a = np.asarray(bh.repair(x.copy()))
         b = lean(x.copy())
         if a.tobytes() != b.tobytes():
             return
+    _REPAIR_VERIFIED[key] = True
     bh.repair = lean
+
+
+_REPAIR_VERIFIED: dict[tuple[int, tuple[tuple[float, float, float, float], ...]], bool] = {}
+"""The probe's verdict per (dimension, bounds and margins) of :func:`_lean_repair`."""
 
 
 @register_identifier
