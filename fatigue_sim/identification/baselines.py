@@ -534,11 +534,258 @@ def _trf_direct(at: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], x0: n
     J0 = jac(x0)
     if not np.all(np.isfinite(f0)):
         raise ValueError("Residuals are not finite in the initial point.")
-    result = trf(fun, jac, x0, f0, J0, lb, ub, ftol, xtol, gtol, max_nfev, x_scale, None,
-                 "exact", {}, 0, callback=None)
+    if _TRF_HELPERS is not None and not (np.all(lb == -np.inf) and np.all(ub == np.inf)):
+        # what trf() dispatches to for a box, without its helpers' overhead (same numbers)
+        result = _trf_bounds_lean(fun, jac, x0, f0, J0, lb, ub, ftol, xtol, gtol, max_nfev,
+                                  x_scale)
+    else:
+        result = trf(fun, jac, x0, f0, J0, lb, ub, ftol, xtol, gtol, max_nfev, x_scale, None,
+                     "exact", {}, 0, callback=None)
     result.message = messages[result.status]
     result.success = result.status > 0
     return result
+
+
+_EPS = float(np.finfo(float).eps)
+_SVD: dict[tuple[int, ...], tuple[Any, Any]] = {}
+
+
+def _svd(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``scipy.linalg.svd(a, full_matrices=False)`` of a finite float64 matrix: the same
+    LAPACK routine (``gesdd``, chosen as scipy chooses it) with the same workspace size,
+    looked up once per shape instead of on every call."""
+    key = (*a.shape, a.dtype.char)
+    hit = _SVD.get(key)
+    if hit is None:
+        get_lapack_funcs, compute_lwork = _LAPACK
+        gesdd, gesdd_lwork = get_lapack_funcs(("gesdd", "gesdd_lwork"), (a,), ilp64="preferred")
+        lwork = compute_lwork(gesdd_lwork, a.shape[0], a.shape[1], compute_uv=True,
+                               full_matrices=False)
+        hit = _SVD[key] = (gesdd, lwork)
+    gesdd, lwork = hit
+    u, s, v, info = gesdd(a, compute_uv=True, lwork=lwork, full_matrices=False,
+                          overwrite_a=False)
+    if info > 0:
+        raise np.linalg.LinAlgError("SVD did not converge")
+    if info < 0:
+        if info == -4:
+            raise ValueError("A has a NaN entry")
+        raise ValueError(f"illegal value in {-info}th argument of internal gesdd")
+    return u, s, v
+
+
+def _norm(a: np.ndarray) -> Any:
+    """``numpy.linalg.norm(a)`` of a contiguous float vector: its ``sqrt(a.dot(a))``."""
+    return np.sqrt(a.dot(a))
+
+
+def _solve_lsq_trust_region(n: int, m: int, uf: np.ndarray, s: np.ndarray, V: np.ndarray,
+                            Delta: Any, initial_alpha: Any) -> tuple[np.ndarray, Any, int]:
+    """scipy's ``solve_lsq_trust_region`` (rtol 0.01, 10 iterations), its ``norm`` calls as
+    :func:`_norm` and its inner function inlined: the same expressions in the same order."""
+    rtol, max_iter = 0.01, 10
+    suf = s * uf
+    if m >= n:
+        threshold = _EPS * m * s[0]
+        full_rank = s[-1] > threshold
+    else:
+        full_rank = False
+    if full_rank:
+        p = -V.dot(uf / s)
+        if _norm(p) <= Delta:
+            return p, 0.0, 0
+    alpha_upper = _norm(suf) / Delta
+    if full_rank:
+        denom = s**2 + 0.0
+        p_norm = _norm(suf / denom)
+        phi = p_norm - Delta
+        phi_prime = -np.sum(suf ** 2 / denom**3) / p_norm
+        alpha_lower = -phi / phi_prime
+    else:
+        alpha_lower = 0.0
+    if initial_alpha is None or (not full_rank and initial_alpha == 0):
+        alpha = max(0.001 * alpha_upper, (alpha_lower * alpha_upper)**0.5)
+    else:
+        alpha = initial_alpha
+    for it in range(max_iter):  # noqa: B007 (its last value is returned)
+        if alpha < alpha_lower or alpha > alpha_upper:
+            alpha = max(0.001 * alpha_upper, (alpha_lower * alpha_upper)**0.5)
+        denom = s**2 + alpha
+        p_norm = _norm(suf / denom)
+        phi = p_norm - Delta
+        phi_prime = -np.sum(suf ** 2 / denom**3) / p_norm
+        if phi < 0:
+            alpha_upper = alpha
+        ratio = phi / phi_prime
+        alpha_lower = max(alpha_lower, alpha - ratio)
+        alpha -= (phi + Delta) * ratio / Delta
+        if np.abs(phi) < rtol * Delta:
+            break
+    p = -V.dot(suf / (s**2 + alpha))
+    p *= Delta / _norm(p)
+    return p, alpha, it + 1
+
+
+def _cl(x: np.ndarray, g: np.ndarray, lb: np.ndarray, ub: np.ndarray, fin_lb: np.ndarray,
+        fin_ub: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """scipy's ``CL_scaling_vector`` with the bounds' finiteness computed once."""
+    v = np.ones_like(x)
+    dv = np.zeros_like(x)
+    mask = (g < 0) & fin_ub
+    v[mask] = ub[mask] - x[mask]
+    dv[mask] = -1
+    mask = (g > 0) & fin_lb
+    v[mask] = x[mask] - lb[mask]
+    dv[mask] = 1
+    return v, dv
+
+
+def _trf_bounds_lean(fun: Callable[[np.ndarray], np.ndarray],
+                     jac: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, f0: np.ndarray,
+                     J0: np.ndarray, lb: np.ndarray, ub: np.ndarray, ftol: float, xtol: float,
+                     gtol: float, max_nfev: int | None, x_scale: np.ndarray
+                     ) -> scipy.optimize.OptimizeResult:
+    """scipy 1.17's ``trf_bounds`` for the linear loss, ``tr_solver="exact"``, an array
+    ``x_scale``, no callback and no output: the same operations in the same order on the same
+    arrays, without the per-call overhead of its helpers on a 3-parameter problem.
+
+    The SVD is :func:`_svd`, the norms :func:`_norm`, ``solve_lsq_trust_region`` is
+    :func:`_solve_lsq_trust_region`, and ``CL_scaling_vector`` is :func:`_cl`. ``select_step``
+    has its first case inline (the trust-region step stays inside the box); the other cases go
+    to scipy's own function. ``make_strictly_feasible(rstep=0)`` is skipped when it would change
+    nothing (every coordinate strictly inside). ``update_tr_radius``, ``check_termination`` and
+    ``find_active_constraints`` are scipy's. Tested against scipy's ``trf_bounds``: the same
+    points evaluated, the same result fields, bit for bit.
+    """
+    _C, _T = _TRF_HELPERS
+    x = x0.copy()
+    f = f0
+    f_true = f.copy()
+    nfev = 1
+    J = J0
+    njev = 1
+    m, n = J.shape
+    cost = 0.5 * np.dot(f, f)
+    g = J.T.dot(f)
+    scale, scale_inv = x_scale, 1 / x_scale
+    fin_lb, fin_ub = np.isfinite(lb), np.isfinite(ub)
+    v, dv = _cl(x, g, lb, ub, fin_lb, fin_ub)
+    v[dv != 0] *= scale_inv[dv != 0]
+    Delta = _norm(x0 * scale_inv / v**0.5)
+    if Delta == 0:
+        Delta = 1.0
+    g_norm = np.abs(g * v).max()
+    f_augmented = np.zeros(m + n)
+    J_augmented = np.empty((m + n, n))
+    if max_nfev is None:
+        max_nfev = x0.size * 100
+    alpha = 0.0
+    termination_status = None
+    while True:
+        v, dv = _cl(x, g, lb, ub, fin_lb, fin_ub)
+        g_norm = np.abs(g * v).max()
+        if g_norm < gtol:
+            termination_status = 1
+        if termination_status is not None or nfev == max_nfev:
+            break
+        v[dv != 0] *= scale_inv[dv != 0]
+        d = v**0.5 * scale
+        diag_h = g * dv * scale
+        g_h = d * g
+        f_augmented[:m] = f
+        J_augmented[:m] = J * d
+        J_h = J_augmented[:m]
+        J_augmented[m:] = np.diag(diag_h**0.5)
+        if not np.isfinite(J_augmented).all():
+            raise ValueError("array must not contain infs or NaNs")
+        U, s, V = _svd(J_augmented)
+        V = V.T
+        uf = U.T.dot(f_augmented)
+        theta = max(0.995, 1 - g_norm)
+        actual_reduction = -1
+        while actual_reduction <= 0 and nfev < max_nfev:
+            p_h, alpha, _ = _solve_lsq_trust_region(n, m, uf, s, V, Delta, alpha)
+            p = d * p_h
+            xp = x + p
+            if np.all((xp >= lb) & (xp <= ub)):  # select_step's first case
+                Js = J_h.dot(p_h)
+                q = np.dot(Js, Js)
+                q += np.dot(p_h * diag_h, p_h)
+                p_value = 0.5 * q + np.dot(p_h, g_h)
+                step, step_h, predicted_reduction = p, p_h, -p_value
+            else:
+                step, step_h, predicted_reduction = _T(
+                    x, J_h, diag_h, g_h, p, p_h, d, Delta, lb, ub, theta)
+            xs = x + step
+            if np.all((xs > lb) & (xs < ub)):  # make_strictly_feasible(rstep=0): no change
+                x_new = xs
+            else:
+                x_new = _C[0](xs, lb, ub, rstep=0)
+            f_new = fun(x_new)
+            nfev += 1
+            step_h_norm = _norm(step_h)
+            if not np.all(np.isfinite(f_new)):
+                Delta = 0.25 * step_h_norm
+                continue
+            cost_new = 0.5 * np.dot(f_new, f_new)
+            actual_reduction = cost - cost_new
+            Delta_new, ratio = _C[1](
+                Delta, actual_reduction, predicted_reduction,
+                step_h_norm, step_h_norm > 0.95 * Delta)
+            step_norm = _norm(step)
+            termination_status = _C[2](
+                actual_reduction, cost, step_norm, _norm(x), ratio, ftol, xtol)
+            if termination_status is not None:
+                break
+            alpha *= Delta / Delta_new
+            Delta = Delta_new
+        if actual_reduction > 0:
+            x = x_new
+            f = f_new
+            f_true = f.copy()
+            cost = cost_new
+            J = jac(x)
+            njev += 1
+            g = J.T.dot(f)
+    if termination_status is None:
+        termination_status = 0
+    active_mask = _C[3](x, lb, ub, rtol=xtol)
+    return scipy.optimize.OptimizeResult(
+        x=x, cost=cost, fun=f_true, jac=J, grad=g, optimality=g_norm,
+        active_mask=active_mask, nfev=nfev, njev=njev,
+        status=termination_status)
+
+
+def _lean_trf_parts() -> tuple[tuple[Any, ...], tuple[Any, ...], Any] | None:
+    """What :func:`_trf_bounds_lean` calls of scipy (1.17's names and signatures), or None."""
+    try:
+        import importlib
+        import inspect
+
+        common = importlib.import_module("scipy.optimize._lsq.common")
+        trf_mod = importlib.import_module("scipy.optimize._lsq.trf")
+        lapack = importlib.import_module("scipy.linalg.lapack")
+        sig = {"select_step": ["x", "J_h", "diag_h", "g_h", "p", "p_h", "d", "Delta", "lb",
+                               "ub", "theta"],
+               "trf_bounds": ["fun", "jac", "x0", "f0", "J0", "lb", "ub", "ftol", "xtol",
+                              "gtol", "max_nfev", "x_scale", "loss_function", "tr_solver",
+                              "tr_options", "verbose", "callback"]}
+        for name, params in sig.items():
+            if list(inspect.signature(getattr(trf_mod, name)).parameters) != params:
+                return None
+        if list(inspect.signature(common.solve_lsq_trust_region).parameters) != [
+                "n", "m", "uf", "s", "V", "Delta", "initial_alpha", "rtol", "max_iter"]:
+            return None
+        c = (common.make_strictly_feasible, common.update_tr_radius, common.check_termination,
+             common.find_active_constraints)
+        return c, trf_mod.select_step, (lapack.get_lapack_funcs, lapack._compute_lwork)
+    except (ImportError, AttributeError, TypeError, ValueError):
+        return None
+
+
+_LEAN_PARTS = _lean_trf_parts()
+_TRF_HELPERS = None if _LEAN_PARTS is None else (_LEAN_PARTS[0], _LEAN_PARTS[1])
+_LAPACK = None if _LEAN_PARTS is None else _LEAN_PARTS[2]
 
 
 def least_squares_from(problem: Problem, x0: np.ndarray, *, ftol: float, xtol: float,
