@@ -228,3 +228,23 @@ def test_lean_trf_bounds_is_scipys_bit_for_bit() -> None:
             assert np.asarray(a[key]).tobytes() == np.asarray(b[key]).tobytes(), (k, key)
         n_bound += bool(np.any(b.active_mask != 0))
     assert 50 < n_bound < 230
+
+
+def test_cmaes_ignores_a_signals_file_and_warns_nothing(tmp_path, monkeypatch) -> None:
+    """pycma's default would read ./cma_signals.in in every stop(): a stray file must not
+    change the identification, and the option that switches it off warns nothing."""
+    import warnings
+
+    from fatigue_sim.identification.base import minimize
+
+    def run() -> tuple:
+        res = minimize(lambda X: ((X - 0.3) ** 2).sum(axis=1), np.array([[0.0, 1.0]] * 3),
+                       method="cmaes", budget=600, rng=4)
+        return res.x.tobytes(), res.nfev, res.fun
+
+    monkeypatch.chdir(tmp_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        clean = run()
+    (tmp_path / "cma_signals.in").write_text("{'tolx': 0.5, 'maxfevals': 20}\n")
+    assert run() == clean

@@ -283,8 +283,10 @@ class CMAES(Identifier):
                         "randn": lambda *s: rng.standard_normal(s), "seed": np.nan,
                         "maxfevals": problem.remaining, "tolx": o.tolx, "tolfun": o.tolfun,
                         # pycma's default reads options from ./cma_signals.in in every
-                        # stop() (a stat per iteration; a stray file would change the run)
-                        "signals_filename": None}
+                        # stop() (a stat per iteration; a stray file would change the run);
+                        # "" switches that off (None would make pycma evaluate its default
+                        # again in every stop(), with a warning)
+                        "signals_filename": ""}
                 if o.tight:
                     opts.update({"tolx": 1e-13, "tolfun": 0.0, "tolfunhist": 0.0,
                                  "tolstagnation": 10**9, "tolflatfitness": 10**9})
