@@ -758,7 +758,7 @@ def _trf_bounds_lean(fun: Callable[[np.ndarray], np.ndarray],
         status=termination_status)
 
 
-def _lean_trf_parts() -> tuple[tuple[Any, ...], tuple[Any, ...], Any] | None:
+def _lean_trf_parts() -> tuple[tuple[Any, ...], Any, tuple[Any, Any]] | None:
     """What :func:`_trf_bounds_lean` calls of scipy (1.17's names and signatures), or None."""
     try:
         import importlib
