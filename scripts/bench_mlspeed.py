@@ -11,6 +11,8 @@ kind (median over repeats per record, then over records).
 
     python scripts/bench_mlspeed.py compare --old /tmp/mlspeed_old --new . --repeats 3 \\
         --ids 0,360,720,1080,1429,1789,2149,2509,10,370,730,1090
+    # CPU per record of pycma's ask / tell / stop and of the objective (code on PYTHONPATH)
+    python scripts/bench_mlspeed.py cma --ids 0,360,720,1080
 """
 
 from __future__ import annotations
@@ -74,6 +76,53 @@ def run(dataset: str, ids: list[int]) -> list[dict]:
     return out
 
 
+def cma_phases(dataset: str, ids: list[int]) -> dict[str, float]:
+    """CPU ms per record of pycma's ``ask``, ``tell`` and ``stop`` and of the objective
+    (``Problem.evaluate``) in the identifier alone (``intervals="none"``), the code on
+    PYTHONPATH, one numba thread."""
+    import numba
+
+    numba.set_num_threads(1)
+    import cma
+
+    from fatigue_sim.dataset import load
+    from fatigue_sim.identification import base, identify
+    from fatigue_sim.identification.campaign_worker import _replay_vehicle
+
+    cpu = {"ask": 0.0, "tell": 0.0, "stop": 0.0, "objective": 0.0}
+
+    def timed(cls: type, name: str, key: str) -> None:
+        f = getattr(cls, name)
+
+        def g(*a: object, **k: object) -> object:
+            c0 = time.process_time()
+            try:
+                return f(*a, **k)
+            finally:
+                cpu[key] += time.process_time() - c0
+
+        setattr(cls, name, g)
+
+    for name in ("ask", "tell", "stop"):
+        timed(cma.CMAEvolutionStrategy, name, name)
+    timed(base.Problem, "evaluate", "objective")
+    ds = load(dataset, verify="size")
+    r0 = ds.episode(ids[0])
+    identify(r0, r0.road, _replay_vehicle(r0), method="cmaes", objective="ml", seed=1,
+             budget=300, intervals="none")
+    cpu = dict.fromkeys(cpu, 0.0)
+    c0 = time.process_time()
+    for i in ids:
+        rec = ds.episode(i)
+        identify(rec, rec.road, _replay_vehicle(rec), method="cmaes", objective="ml", seed=i,
+                 intervals="none")
+    out = {k: 1e3 * v / len(ids) for k, v in cpu.items()}
+    out["identify (intervals none)"] = 1e3 * (time.process_time() - c0) / len(ids)
+    for k, v in out.items():
+        print(f"{k}: {v:.1f} ms per record")
+    return out
+
+
 def _child(pythonpath: str, dataset: str, ids: list[int], cache: str) -> list[dict]:
     env = {**os.environ, "PYTHONPATH": pythonpath, "NUMBA_CACHE_DIR": cache,
            "NUMBA_NUM_THREADS": "1"}
@@ -124,7 +173,7 @@ def compare(dataset: str, old: str, new: str, ids: list[int], repeats: int) -> i
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("mode", choices=("run", "compare"))
+    ap.add_argument("mode", choices=("run", "compare", "cma"))
     ap.add_argument("--dataset", default=DATASET)
     ap.add_argument("--ids", default=",".join(map(str, GENTLE + LARGE)))
     ap.add_argument("--repeats", type=int, default=3)
@@ -134,6 +183,9 @@ def main() -> int:
     ids = [int(v) for v in a.ids.split(",")]
     if a.mode == "run":
         json.dump(run(a.dataset, ids), sys.stdout)
+        return 0
+    if a.mode == "cma":
+        cma_phases(a.dataset, ids)
         return 0
     return compare(a.dataset, a.old, a.new, ids, a.repeats)
 
