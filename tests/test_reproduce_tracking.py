@@ -90,3 +90,40 @@ def test_section_is_reused_and_custom_specs_skip_it(section, monkeypatch):
     assert (folder / "figures2" / "tracking.png").is_file()
     assert rt.tracking_section(SimpleNamespace(name="custom"), folder / "x", folder / "y") is None
     assert {"quick", "paper"} <= set(rt.SETTINGS)
+
+
+def _without_seconds(d):
+    from fatigue_sim._storage import json_bytes
+    from fatigue_sim.reproduce.report import _clean
+
+    return json_bytes(_clean({k: v for k, v in d.items() if k != "seconds"}))
+
+
+def test_drives_on_two_workers_give_the_serial_section_bit_for_bit(tmp_path):
+    """The drives run on worker processes (one numba thread each) and are gathered in drive
+    order: the section's numbers are those of the serial run in this process, to the bit."""
+    two = rt.run_tracking(TINY, tmp_path / "two.png", workers=2)
+    one = rt.run_tracking(TINY, tmp_path / "one.png", executor="inline")
+    assert _without_seconds(two) == _without_seconds(one)
+    assert [r["drive"] for r in one["drives"]] == ["drift-free 0", "onset 0"]
+    assert (tmp_path / "two.png").is_file() and (tmp_path / "one.png").is_file()
+
+
+def test_one_drive_is_a_pure_function_of_its_task():
+    """A drive's result does not depend on what ran before it in the process (a worker runs
+    any subset of the drives, in any order)."""
+    tasks = rt._drive_tasks(TINY)
+    assert [t.index for t in tasks] == list(range(len(tasks)))
+    last = rt.run_drive(tasks[-1])
+    first = rt.run_drive(tasks[0])
+    again = rt.run_drive(tasks[-1])
+    for k in ("row", "errors", "errors_all", "ident", "lapses", "false_alarms"):
+        assert last[k] == again[k], k
+    assert first["false_alarms"] is not None and first["result"] is None  # drift-free
+    assert last["false_alarms"] is None and last["result"] is not None  # onset
+    assert list(first["false_alarms"]) == [TINY.false_alarm_rate, *TINY.retest_rates]
+
+
+def test_bad_worker_count_is_refused():
+    with pytest.raises(ValueError, match="workers must be an integer >= 1"):
+        rt.run_tracking(TINY, workers=0)

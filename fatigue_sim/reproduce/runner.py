@@ -134,7 +134,8 @@ def run(scale: str | Path | ReproduceSpec = "quick", out: str | Path | None = No
             # ---- issue 12: the tracking section (reproduce/tracking.py) ----
             from .tracking import tracking_section
 
-            trk = tracking_section(spec, out_dir / "tracking", staging / "figures", progress)
+            trk = tracking_section(spec, out_dir / "tracking", staging / "figures", progress,
+                                   executor=executor, workers=workers, scheduler=scheduler)
             if trk is not None:
                 res.tables.update(trk.tables)
                 res.figures.update(trk.figures)

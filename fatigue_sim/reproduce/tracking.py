@@ -39,7 +39,8 @@ import numpy as np
 from .._storage import json_bytes, write_atomic
 from .._version import __version__
 
-__all__ = ["SETTINGS", "TrackingSection", "TrackingSettings", "run_tracking", "tracking_section"]
+__all__ = ["SETTINGS", "WARM_UP", "DriveTask", "TrackingSection", "TrackingSettings",
+           "run_drive", "run_tracking", "tracking_section", "warm_up_tracking"]
 
 
 @dataclass(frozen=True)
@@ -141,11 +142,26 @@ def _campaign(s: TrackingSettings) -> Any:
                         drift=DriftSpec(onset=s.onset, width=s.width))
 
 
-def _drives(s: TrackingSettings) -> list[dict[str, Any]]:
-    """(kind, trajectory, onset, rate) of every drive, simulated with the drift law."""
-    from ..campaign.drift import drift_driver, episode_onset, make_drift_road
-    from ..simulate_drift import simulate_drifting
+@dataclass(frozen=True)
+class DriveTask:
+    """One drive of the section: simulated, tracked and scored in a worker (picklable).
 
+    ``index`` is the drive's position in the section (the order results are gathered in),
+    ``spawn_key`` its seed key in the campaign of :func:`_campaign` (``settings``);
+    ``pin_threads`` makes the task pin numba to one thread itself (Dask workers).
+    """
+
+    settings: TrackingSettings
+    index: int
+    kind: str  # "onset" or "drift-free"
+    repetition: int
+    spawn_key: tuple[int, ...]
+    pin_threads: bool = False
+
+
+def _drive_tasks(s: TrackingSettings) -> list[DriveTask]:
+    """The drives of ``s`` in the campaign plan's order: ``onset_drives`` of the ``moderate``
+    level and ``null_drives`` of the ``none`` level."""
     spec = _campaign(s)
     plan = spec.plan()
     out = []
@@ -154,14 +170,22 @@ def _drives(s: TrackingSettings) -> list[dict[str, Any]]:
         r = int(plan.repetition[i])
         if r >= (s.onset_drives if lev == "moderate" else s.null_drives):
             continue
-        key = plan.spawn_key[i]
-        road = make_drift_road(spec, spec.roads.road_seed(r))
-        tr = simulate_drifting(road, spec.vehicles[0], drift_driver(spec, key),
-                               duration=spec.duration, dt=spec.dt, seed=spec.episode_seed(key))
-        onset, rate = episode_onset(spec, key)
-        out.append({"kind": "onset" if lev == "moderate" else "drift-free", "repetition": r,
-                    "traj": tr, "onset": onset, "rate": rate})
+        out.append(DriveTask(s, len(out), "onset" if lev == "moderate" else "drift-free", r,
+                             tuple(int(k) for k in plan.spawn_key[i])))
     return out
+
+
+def _simulate_drive(spec: Any, t: DriveTask) -> tuple[Any, float, float]:
+    """(trajectory, onset [s], rate [1/s]) of one drive, simulated with the drift law."""
+    from ..campaign.drift import drift_driver, episode_onset, make_drift_road
+    from ..simulate_drift import simulate_drifting
+
+    road = make_drift_road(spec, spec.roads.road_seed(t.repetition))
+    tr = simulate_drifting(road, spec.vehicles[0], drift_driver(spec, t.spawn_key),
+                           duration=spec.duration, dt=spec.dt,
+                           seed=spec.episode_seed(t.spawn_key))
+    onset, rate = episode_onset(spec, t.spawn_key)
+    return tr, onset, rate
 
 
 def _reachable_lapses(tr: Any) -> np.ndarray:
@@ -174,19 +198,124 @@ def _reachable_lapses(tr: Any) -> np.ndarray:
 # ------------------------------------------------------------------------------------------
 # the section
 # ------------------------------------------------------------------------------------------
-def run_tracking(s: TrackingSettings, figure: Path | None = None,
-                 progress: bool = False) -> dict[str, Any]:
-    """Simulate, track and score the drives of ``s``; returns plain (JSON-ready) results."""
+def run_drive(task: DriveTask) -> dict[str, Any]:
+    """Simulate, track and score one drive (the per-drive work of :func:`run_tracking`).
+
+    Every :func:`fatigue_sim.tracking.track` call of the drive (the RMSE sweep's windows on an
+    onset drive, the section's window), the lapse matching and the false-alarm re-tests run
+    here; nothing is drawn from the section's bootstrap generator, so the result does not
+    depend on where or in which order the drives run.
+
+    Returns
+    -------
+    dict
+        ``row`` (the drive's row of the section), ``errors`` / ``errors_all`` (estimate −
+        truth at the window centre per window length and quantity, identifiable and all
+        non-overlapping windows), ``ident`` (identifiable share per window length),
+        ``lapses`` (tp, fp, fn or None), ``false_alarms`` (alarms per nominal rate, drift-free
+        drives, or None) and ``result`` (the section window's TrackingResult of an onset drive,
+        for the figure, or None).
+    """
+    if task.pin_threads:
+        import numba
+
+        numba.set_num_threads(1)
     import scipy.special
 
     from ..lapse_detection import match_events
     from ..tracking import QUANTITIES, track
 
-    t0 = time.perf_counter()
-    rng = np.random.default_rng(s.seed)
-    drives = _drives(s)
+    s = task.settings
+    spec = _campaign(s)
+    tr, onset_t, rate = _simulate_drive(spec, task)
+    onset = task.kind == "onset"
     common = {"step": s.step, "baseline": s.baseline, "calibration_hours": s.calibration_hours,
               "false_alarm_rate": s.false_alarm_rate, "n_boot": 0}
+    errors: dict[float, dict[str, list[float]]] = {}
+    errors_all: dict[float, dict[str, list[float]]] = {}
+    ident: dict[float, float] = {}
+    row = {"drive": f"{task.kind} {task.repetition}", "kind": task.kind,
+           "onset_true": onset_t if onset else None,
+           "width_true": 2 * math.log(9) / rate if onset else None,
+           "crashed": bool(tr.diverged), "error": None}
+    out: dict[str, Any] = {"row": row, "errors": errors, "errors_all": errors_all,
+                           "ident": ident, "lapses": None, "false_alarms": None,
+                           "result": None}
+    windows = (s.windows if onset else ()) + (s.window,)
+    main = None
+    for W in dict.fromkeys(windows):
+        try:
+            res = track(tr, window=W, seed=s.seed, **common)
+        except ValueError as exc:  # e.g. a crash during the baseline
+            row["error"] = str(exc).splitlines()[0][:200]
+            break
+        if W == s.window:
+            main = res
+        if onset and W in s.windows:
+            thin = slice(None, None, max(1, math.ceil(W / s.step)))
+            errors[W], errors_all[W] = {}, {}
+            for i, q in enumerate(QUANTITIES):
+                e = (res.estimate[:, i] - res.truth_at(q, "centre"))[thin]
+                errors_all[W][q] = e.tolist()
+                errors[W][q] = e[res.identifiable[thin]].tolist()
+            ident[W] = float(np.mean(res.identifiable))
+    if main is None:
+        return out
+    m = match_events(_reachable_lapses(tr), main.lapses.events)
+    out["lapses"] = {k: m[k] for k in ("tp", "fp", "fn")}
+    row.update({"lapses_true": m["tp"] + m["fn"], "lapses_found": m["tp"],
+                "lapses_false": m["fp"], "alarms": len(main.alarms),
+                "detected": main.onset.detected, "alarm_time": main.onset.alarm_time,
+                "monitored_h": (main.n_windows - main.n_baseline) * s.step / 3600.0})
+    if onset and main.onset.detected:
+        row["delay"] = main.onset.alarm_time - onset_t
+        row["change_at_alarm"] = float(scipy.special.expit(
+            rate * (main.onset.alarm_time - onset_t)))
+        row["onset_fit"] = main.onset.onset
+    if not onset:
+        out["false_alarms"] = {
+            r: len((main if r == s.false_alarm_rate else
+                    main.retest(false_alarm_rate=r, n_boot=0)).alarms)
+            for r in (s.false_alarm_rate, *s.retest_rates)}
+    else:
+        out["result"] = main
+    return out
+
+
+WARM_UP = TrackingSettings(onset_drives=1, null_drives=1, minutes=1.5, onset=(0.5, 0.6),
+                           width=(20.0, 30.0), window=10.0, step=5.0, baseline=30.0,
+                           windows=(10.0,), retest_rates=(5.0,), calibration_hours=1.0,
+                           n_boot=0, seed=0)
+"""A tiny section whose drives run every kernel of :func:`run_drive` (the drift closed loop,
+the window replays and their Jacobians, the CUSUM calibration) with the argument types of the
+real sections: :func:`warm_up_tracking` compiles them."""
+
+
+def warm_up_tracking() -> float:
+    """Compile (or load from numba's cache) the kernels of the tracking section's drives, in
+    this process, by running the drives of :data:`WARM_UP`. Returns the seconds spent."""
+    t0 = time.perf_counter()
+    for t in _drive_tasks(WARM_UP):
+        run_drive(t)
+    return time.perf_counter() - t0
+
+
+def run_tracking(s: TrackingSettings, figure: Path | None = None, progress: bool = False, *,
+                 executor: Any = None, workers: int | None = None,
+                 scheduler: str | None = None) -> dict[str, Any]:
+    """Simulate, track and score the drives of ``s``; returns plain (JSON-ready) results.
+
+    The drives (:func:`run_drive`) run on ``executor`` (as for :func:`fatigue_sim.dataset.
+    generate`: local processes by default, ``"inline"``, ``"dask"``; ``workers=1`` runs them
+    in this process); their results are gathered in drive order and scored here, the bootstrap
+    and the figure included, so the result does not depend on the executor (bit for bit).
+    """
+    from ..executors import open_executor, run_windowed
+    from ..tracking import QUANTITIES
+
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(s.seed)
+    tasks = _drive_tasks(s)
     rows, errors = [], {W: {q: [] for q in QUANTITIES} for W in s.windows}
     errors_all = {W: {q: [] for q in QUANTITIES} for W in s.windows}
     ident = {W: [] for W in s.windows}
@@ -194,59 +323,44 @@ def run_tracking(s: TrackingSettings, figure: Path | None = None,
     fa = {r: 0 for r in (s.false_alarm_rate, *s.retest_rates)}
     hours = 0.0
     plotted = False
-    for d in drives:
-        tr = d["traj"]
-        row = {"drive": f"{d['kind']} {d['repetition']}", "kind": d["kind"],
-               "onset_true": d["onset"] if d["kind"] == "onset" else None,
-               "width_true": 2 * math.log(9) / d["rate"] if d["kind"] == "onset" else None,
-               "crashed": bool(tr.diverged), "error": None}
-        windows = (s.windows if d["kind"] == "onset" else ()) + (s.window,)
-        main = None
-        for W in dict.fromkeys(windows):
-            try:
-                res = track(tr, window=W, seed=s.seed, **common)
-            except ValueError as exc:  # e.g. a crash during the baseline
-                row["error"] = str(exc).splitlines()[0][:200]
-                break
-            if W == s.window:
-                main = res
-            if d["kind"] == "onset" and W in s.windows:
-                thin = slice(None, None, max(1, math.ceil(W / s.step)))
-                for i, q in enumerate(QUANTITIES):
-                    e = (res.estimate[:, i] - res.truth_at(q, "centre"))[thin]
-                    errors_all[W][q].extend(e.tolist())
-                    errors[W][q].extend(e[res.identifiable[thin]].tolist())
-                ident[W].append(float(np.mean(res.identifiable)))
-        if main is None:
-            rows.append(row)
-            continue
-        m = match_events(_reachable_lapses(tr), main.lapses.events)
-        for k in lap:
-            lap[k] += m[k]
-        row.update({"lapses_true": m["tp"] + m["fn"], "lapses_found": m["tp"],
-                    "lapses_false": m["fp"], "alarms": len(main.alarms),
-                    "detected": main.onset.detected, "alarm_time": main.onset.alarm_time,
-                    "monitored_h": (main.n_windows - main.n_baseline) * s.step / 3600.0})
-        if d["kind"] == "onset" and main.onset.detected:
-            row["delay"] = main.onset.alarm_time - d["onset"]
-            row["change_at_alarm"] = float(scipy.special.expit(
-                d["rate"] * (main.onset.alarm_time - d["onset"])))
-            row["onset_fit"] = main.onset.onset
-        if d["kind"] == "drift-free":
+    done: dict[int, dict[str, Any]] = {}
+
+    def gather(d: dict[str, Any]) -> None:
+        """Add one drive's result to the section (called in drive order)."""
+        nonlocal hours, plotted
+        row = d["row"]
+        for W, per_q in d["errors"].items():
+            for q, e in per_q.items():
+                errors[W][q].extend(e)
+                errors_all[W][q].extend(d["errors_all"][W][q])
+            ident[W].append(d["ident"][W])
+        if d["lapses"] is not None:
+            for k in lap:
+                lap[k] += d["lapses"][k]
+        if d["false_alarms"] is not None:
             hours += row["monitored_h"]
-            for r in fa:
-                rr = main if r == s.false_alarm_rate else main.retest(false_alarm_rate=r,
-                                                                      n_boot=0)
-                fa[r] += len(rr.alarms)
-        if d["kind"] == "onset" and figure is not None and not plotted:
-            main.plot(figure, title=f"tracking an onset drive ({s.minutes:g} min, "
-                                    f"{s.window:g}-s windows every {s.step:g} s)")
+            for r, n in d["false_alarms"].items():
+                fa[r] += n
+        if d["result"] is not None and figure is not None and not plotted:
+            d["result"].plot(figure, title=f"tracking an onset drive ({s.minutes:g} min, "
+                                           f"{s.window:g}-s windows every {s.step:g} s)")
             plotted = True
         rows.append(row)
         if progress:
             import sys
 
             print(f"tracking: {row['drive']} done", file=sys.stderr, flush=True)
+
+    def on_result(task: DriveTask, d: dict[str, Any]) -> None:
+        done[task.index] = d
+        while len(rows) in done:  # in drive order, as soon as the next one is in
+            gather(done.pop(len(rows)))
+
+    with open_executor(executor, workers, scheduler, max_tasks=len(tasks)) as handle:
+        jobs = (dataclasses.replace(t, pin_threads=True) if handle.pin_in_task else t
+                for t in tasks)
+        run_windowed(handle, run_drive, jobs, on_result)
+    assert len(rows) == len(tasks) and not done
 
     # ---- scores -------------------------------------------------------------------------
     from ..changepoint import poisson_rate_ci
@@ -404,11 +518,12 @@ def _tables(d: dict[str, Any]) -> dict[str, Any]:
             "tracking_lapses": flat([d["lapses"]])}
 
 
-def tracking_section(spec: Any, folder: Path, figures: Path, progress: bool = False
-                     ) -> TrackingSection | None:
-    """The section for reproduction ``spec`` (None for custom specs): computed, or reused from
-    ``folder/section.json`` when its settings and package version match; the figure is copied
-    into ``figures``."""
+def tracking_section(spec: Any, folder: Path, figures: Path, progress: bool = False, *,
+                     executor: Any = None, workers: int | None = None,
+                     scheduler: str | None = None) -> TrackingSection | None:
+    """The section for reproduction ``spec`` (None for custom specs): computed (the drives on
+    ``executor``, see :func:`run_tracking`), or reused from ``folder/section.json`` when its
+    settings and package version match; the figure is copied into ``figures``."""
     s = SETTINGS.get(spec.name)
     if s is None:
         return None
@@ -424,7 +539,8 @@ def tracking_section(spec: Any, folder: Path, figures: Path, progress: bool = Fa
         except (OSError, ValueError):
             data = None
     if data is None:
-        data = run_tracking(s, fig, progress)
+        data = run_tracking(s, fig, progress, executor=executor, workers=workers,
+                            scheduler=scheduler)
         from .report import _clean
 
         write_atomic(saved, json_bytes(_clean(data)))
