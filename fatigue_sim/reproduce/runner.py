@@ -95,7 +95,8 @@ def run(scale: str | Path | ReproduceSpec = "quick", out: str | Path | None = No
         if not (executor == "inline" or (executor is None and workers == 1)):
             # worker processes then load the kernels from numba's cache
             _say(progress, "compiling the kernels (numba; cached after the first run) ...")
-            timings["compile (warm-up)"] = warm_up(spec, campaign, out_dir / ".warmup")
+            timings["compile (warm-up)"] = warm_up(spec, campaign, out_dir / ".warmup",
+                                                   executor=executor, workers=workers)
         ds, ginfo = stage_generate(campaign, out_dir / "dataset", executor=executor,
                                    workers=workers, scheduler=scheduler, progress=progress,
                                    repair=repair)

@@ -31,12 +31,13 @@ from .._storage import json_bytes, locked, write_atomic
 from .._version import __version__
 from ..campaign import CampaignSpec
 from ..dataset import Dataset, DatasetError, generate, load
-from ..executors import open_executor
+from ..executors import default_workers, open_executor
 from ..identification import identify, identify_dataset
 from .spec import Pipeline, ReproduceSpec
 
-__all__ = ["EXPERIMENT_NAME", "ReproduceError", "convergence_records", "open_output",
-           "stage_convergence", "stage_generate", "stage_identify", "warm_up"]
+__all__ = ["EXPERIMENT_NAME", "WARM_UP_PARTS", "ReproduceError", "WarmUpTask",
+           "convergence_records", "open_output", "run_warm_up_part", "stage_convergence",
+           "stage_generate", "stage_identify", "warm_up"]
 
 FORMAT = "fatigue_sim.reproduce"
 FORMAT_VERSION = 1
@@ -110,42 +111,126 @@ def open_output(out: Path, spec: ReproduceSpec) -> Iterator[bool]:
 # --------------------------------------------------------------------------------------------
 # compilation
 # --------------------------------------------------------------------------------------------
-def warm_up(spec: ReproduceSpec, campaign: CampaignSpec, scratch: Path) -> float:
-    """Compile (or load from numba's cache) the kernels of every stage, in this process.
+WARM_UP_PARTS = ("generate", "tracking", "identify")
+"""The warm-up's parts: ``generate`` (a one-episode campaign: the closed loop, the speed maps),
+``tracking`` (the tracking section's tiny drives: the drift closed loop, the window replays and
+their Jacobians, the CUSUM calibration) and ``identify`` (every pipeline and benchmark method on
+the generated episode). The first two share no cached kernel, so they compile in two processes
+at once; ``identify`` follows them (its record's arrays give two small kernels other
+signatures than the tracking drives do: docs/design-notes.md, "Issue 13, round 4")."""
 
-    A one-episode campaign is generated and identified with every pipeline and benchmark method
-    at a small budget. Worker processes then load the compiled kernels from the cache instead of
-    each compiling them (which also fails today in a worker whose numba threads are pinned:
-    docs/design-notes.md). It runs on one numba thread, as the workers do, so that only the
-    kernels they use are compiled. Returns the seconds spent.
-    """
+
+@dataclass(frozen=True)
+class WarmUpTask:
+    """One part of the warm-up (picklable for a worker process)."""
+
+    part: str
+    spec: ReproduceSpec
+    campaign: CampaignSpec
+    scratch: str
+
+
+def _tiny_campaign(campaign: CampaignSpec) -> CampaignSpec:
+    return campaign.replace(
+        name="warmup", profiles=campaign.profiles[:1], levels=campaign.levels[:1],
+        vehicles=campaign.vehicles[:1], road_kinds=campaign.road_kinds[:1], repetitions=1,
+        duration=round(round(6.0 / campaign.dt) * campaign.dt, 12), episodes_per_part=1)
+
+
+def run_warm_up_part(task: WarmUpTask) -> float:
+    """Compile (or load from numba's cache) the kernels of one warm-up part, on one numba
+    thread (as the stages' workers run: their serial kernels, not the parallel ones). Returns
+    the seconds spent."""
     import numba
 
     t0 = time.perf_counter()
     threads = numba.get_num_threads()
-    numba.set_num_threads(1)  # as in the workers: their (serial) kernels, not the parallel ones
-    tiny = campaign.replace(
-        name="warmup", profiles=campaign.profiles[:1], levels=campaign.levels[:1],
-        vehicles=campaign.vehicles[:1], road_kinds=campaign.road_kinds[:1], repetitions=1,
-        duration=round(round(6.0 / campaign.dt) * campaign.dt, 12), episodes_per_part=1)
-    if scratch.exists():
-        shutil.rmtree(scratch)
+    numba.set_num_threads(1)
+    spec, scratch = task.spec, Path(task.scratch)
     try:
-        generate(tiny, scratch, workers=1, progress=False)
-        rec = load(scratch).episode(0)
-        runs: dict[tuple[str, str], str] = {}
-        for p in spec.pipelines:
-            runs[(p.method, p.objective)] = p.intervals
-        for m in spec.convergence.methods:
-            runs.setdefault((m, spec.convergence.objective), "none")
-        for (method, objective), intervals in runs.items():
-            try:
-                identify(rec, rec.road, rec.driver_vehicle, method=method, objective=objective,
-                         budget=180, seed=0, intervals=intervals, check_stability=True)
-            except ValueError:
-                pass  # a 6-s record may defeat an interval method; the kernels are compiled
+        if task.part == "generate":
+            generate(_tiny_campaign(task.campaign), scratch, workers=1, progress=False)
+        elif task.part == "tracking":
+            from .tracking import warm_up_tracking
+
+            warm_up_tracking()
+        elif task.part == "identify":
+            rec = load(scratch).episode(0)
+            runs: dict[tuple[str, str], str] = {}
+            for p in spec.pipelines:
+                runs[(p.method, p.objective)] = p.intervals
+            for m in spec.convergence.methods:
+                runs.setdefault((m, spec.convergence.objective), "none")
+            for (method, objective), intervals in runs.items():
+                try:
+                    identify(rec, rec.road, rec.driver_vehicle, method=method,
+                             objective=objective, budget=180, seed=0, intervals=intervals,
+                             check_stability=True)
+                except ValueError:
+                    pass  # a 6-s record may defeat an interval method; the kernels are compiled
+        else:
+            raise ValueError(f"warm-up part must be one of {', '.join(WARM_UP_PARTS)}, got "
+                             f"{task.part!r}")
     finally:
         numba.set_num_threads(threads)
+    return time.perf_counter() - t0
+
+
+def _compile_speed_maps() -> None:
+    """Compile (or load) the serial speed-map kernel, the only cached kernel that both
+    ``generate`` and ``tracking`` call, with the one signature every caller gives it
+    (``_closed_loop.vehicle_maps``: C-contiguous float64 arrays)."""
+    from .. import _kernels as K
+    from ..vehicle import VehicleParams
+
+    vp = VehicleParams().packed()[None, :].copy()
+    K.speed_maps_serial(vp, np.full((1, 3), 20.0), 0.01, np.empty((1, 2, 6)))
+
+
+def warm_up(spec: ReproduceSpec, campaign: CampaignSpec, scratch: Path, *,
+            executor: Any = None, workers: int | None = None) -> float:
+    """Compile (or load from numba's cache) the kernels of every stage before the stages'
+    workers start, so that they load them from the cache instead of each compiling them.
+
+    The parts (:data:`WARM_UP_PARTS`) run on one numba thread, as the workers do. With local
+    worker processes (``executor`` None or ``"local"``, two or more ``workers``) ``generate``
+    and ``tracking`` compile at once in two fresh processes, then ``identify`` in one; numba's
+    cache, on this machine's disk, is what they share with the stages' workers. Otherwise
+    (one worker, ``"inline"``, Dask or a custom executor) the parts run here, one after the
+    other. Two processes never compile the same kernel at once: numba's cache index is not safe
+    for that (two signatures saved at once can be given the same data file). Returns the
+    seconds spent.
+    """
+    from .tracking import SETTINGS
+
+    t0 = time.perf_counter()
+    if scratch.exists():
+        shutil.rmtree(scratch)
+    parts = [p for p in WARM_UP_PARTS if p != "tracking" or spec.name in SETTINGS]
+
+    def task(part: str) -> WarmUpTask:
+        return WarmUpTask(part, spec, campaign, str(scratch))
+
+    local = executor in (None, "local") and (
+        workers if workers is not None else default_workers()) >= 2
+    try:
+        if not local:
+            for p in parts:
+                run_warm_up_part(task(p))
+        else:
+            _compile_speed_maps()  # the one kernel both first parts call: compiled once, here
+            with open_executor(executor, 2, max_tasks=2) as handle:
+                first = [handle.executor.submit(run_warm_up_part, task(p))
+                         for p in parts if p != "identify"]
+                try:
+                    for fut in first:
+                        fut.result()
+                except BaseException:
+                    for fut in first:
+                        fut.cancel()
+                    raise
+                handle.executor.submit(run_warm_up_part, task("identify")).result()
+    finally:
         shutil.rmtree(scratch, ignore_errors=True)
     return time.perf_counter() - t0
 
