@@ -208,3 +208,24 @@ def test_dataset_failing_its_checksums_stops_the_run(clean_run, spec_file, tmp_p
     rc, _ = _cli(["--scale", str(spec_file), "--out", str(out), "--repair"], capsys)
     assert rc == 0
     assert _results(out) == _results(clean_run[0])
+
+
+def test_warm_up_runs_every_part_once_and_tracking_only_for_the_built_in_scales(tmp_path,
+                                                                                monkeypatch):
+    from fatigue_sim.reproduce import stages
+    from fatigue_sim.reproduce.spec import builtin_spec
+
+    ran = []
+    monkeypatch.setattr(stages, "run_warm_up_part", lambda t: ran.append(t.part) or 0.0)
+    for spec, parts in ((TINY, ["generate", "identify"]),
+                        (builtin_spec("quick"), ["generate", "tracking", "identify"])):
+        ran.clear()
+        scratch = tmp_path / spec.name / ".warmup"
+        scratch.mkdir(parents=True)
+        stages.warm_up(spec, spec.effective_campaign(), scratch, workers=1)
+        assert ran == parts
+        assert not scratch.exists()
+    with pytest.raises(ValueError, match="warm-up part must be one of generate, tracking"):
+        monkeypatch.undo()
+        stages.run_warm_up_part(stages.WarmUpTask("compile", TINY, TINY.campaign,
+                                                  str(tmp_path / "x")))
