@@ -229,3 +229,33 @@ def test_warm_up_runs_every_part_once_and_tracking_only_for_the_built_in_scales(
         monkeypatch.undo()
         stages.run_warm_up_part(stages.WarmUpTask("compile", TINY, TINY.campaign,
                                                   str(tmp_path / "x")))
+
+
+def test_track_differences_rows_follow_each_source_in_its_frame_order(clean_run):
+    """The replays load each block of episodes once for every source; the rows are still one
+    source after another in each frame's order, and equal the one-episode replays against
+    the recorded track read with Dataset.steps, to the bit."""
+    import pandas as pd
+
+    from fatigue_sim.dataset import load
+    from fatigue_sim.reproduce.replay import WARMUP, replay, track_differences
+
+    out, _ = clean_run
+    ds = load(out / "dataset")
+    eps = ds.episodes.to_pandas()
+    truth = eps[["episode_id", "Tp", "Th", "td"]]
+    other = truth.iloc[[5, 0, 2, 5]].assign(Tp=lambda f: f.Tp * 1.1)  # unsorted, repeated
+    res = track_differences(ds, {"truth": truth.iloc[::-1], "other": other})
+    assert list(zip(res.source, res.episode_id)) == (
+        [("truth", int(e)) for e in truth.episode_id[::-1]]
+        + [("other", int(e)) for e in other.episode_id])
+    k0 = int(round(WARMUP / ds.spec.dt))
+    for (src, frame) in (("truth", truth.iloc[::-1]), ("other", other)):
+        got = res[res.source == src]
+        for j, (e, tp, th, td) in enumerate(frame.itertuples(index=False)):
+            tr = replay(ds, np.array([e]), np.array([[tp, th, td]]))
+            y = ds.steps([int(e)], columns=["y"]).column("y").to_numpy()
+            d = np.asarray(tr.y).reshape(-1)[k0:] - y[k0:]
+            assert got.rms_diff.iloc[j] == float(np.sqrt(np.mean(d**2)))
+            assert got.max_diff.iloc[j] == float(np.max(np.abs(d)))
+    assert isinstance(res, pd.DataFrame) and not res.isna().any().any()

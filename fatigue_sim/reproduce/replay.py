@@ -10,7 +10,7 @@ experiment can show.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -25,9 +25,12 @@ WARMUP = 2.0  # s skipped at the start (the start transient, as the objective do
 CHUNK = 48  # episodes per batched simulation (memory ~ CHUNK x steps x 17 x 8 bytes)
 
 
-def replay(ds: Dataset, episode_ids: np.ndarray, params: np.ndarray) -> Any:
-    """Noise-free closed-loop replays of episodes with parameters ``params`` (n, 3) [s]."""
-    recs = [ds.episode(int(i)) for i in episode_ids]
+def replay(ds: Dataset, episode_ids: np.ndarray, params: np.ndarray,
+           recs: Sequence[Any] | None = None) -> Any:
+    """Noise-free closed-loop replays of episodes with parameters ``params`` (n, 3) [s]
+    (``recs``: the episodes' records, if already loaded)."""
+    if recs is None:
+        recs = [ds.episode(int(i)) for i in episode_ids]
     spec = ds.spec
     drivers = [DriverParams(float(p[0]), float(p[1]), float(p[2]), 0.0) for p in params]
     return simulate([r.road for r in recs], [r.vehicle for r in recs], drivers,
@@ -54,25 +57,32 @@ def track_differences(ds: Dataset, params: Mapping[str, Any], progress: Any = No
 
     spec = ds.spec
     k0 = int(round(WARMUP / spec.dt))
-    rows = []
-    for source, frame in params.items():
-        ids = frame["episode_id"].to_numpy(int)
-        theta = frame[["Tp", "Th", "td"]].to_numpy(float)
-        for a in range(0, len(ids), CHUNK):
-            sl = slice(a, a + CHUNK)
-            recorded = ds.steps(ids[sl], columns=["episode_id", "y"])
-            y_rec = recorded.column("y").to_numpy().reshape(len(ids[sl]), spec.n_steps)
-            order = recorded.column("episode_id").to_numpy().reshape(len(ids[sl]),
-                                                                     spec.n_steps)[:, 0]
-            pos = {int(e): j for j, e in enumerate(order)}
-            tr = replay(ds, ids[sl], theta[sl])
-            y_rep = np.asarray(tr.y).reshape(len(ids[sl]), -1)
-            for j, e in enumerate(ids[sl]):
-                d = y_rep[j, k0:] - y_rec[pos[int(e)], k0:]
-                rows.append({"source": source, "episode_id": int(e),
-                             "rms_diff": float(np.sqrt(np.mean(d**2))),
-                             "max_diff": float(np.max(np.abs(d))),
-                             "diverged": bool(np.asarray(tr.diverged).reshape(-1)[j])})
+    srcs = [(source, frame["episode_id"].to_numpy(int),
+             frame[["Tp", "Th", "td"]].to_numpy(float)) for source, frame in params.items()]
+    found: dict[str, list[dict[str, Any]]] = {source: [{}] * len(ids)
+                                              for source, ids, _ in srcs}
+    # blocks of episodes, each loaded once for every source (a record's row group is the
+    # costly read); the recorded y is the record's own. Replays of a batch do not depend on
+    # the other episodes in it, so the rows are those of one source at a time.
+    every = np.unique(np.concatenate([ids for _, ids, _ in srcs])) if srcs else []
+    for a in range(0, len(every), CHUNK):
+        block = every[a:a + CHUNK]
+        recs = {int(i): ds.episode(int(i)) for i in block}
+        for source, ids, theta in srcs:
+            sel = np.flatnonzero(np.isin(ids, block))
+            if sel.size == 0:
+                continue
+            mine = ids[sel]
+            tr = replay(ds, mine, theta[sel], [recs[int(i)] for i in mine])
+            y_rep = np.asarray(tr.y).reshape(len(mine), -1)
+            div = np.asarray(tr.diverged).reshape(-1)
+            for j, (p, e) in enumerate(zip(sel, mine)):
+                d = y_rep[j, k0:] - np.asarray(recs[int(e)].y)[k0:]
+                found[source][p] = {"source": source, "episode_id": int(e),
+                                    "rms_diff": float(np.sqrt(np.mean(d**2))),
+                                    "max_diff": float(np.max(np.abs(d))),
+                                    "diverged": bool(div[j])}
             if progress is not None:
-                progress(len(ids[sl]))
+                progress(len(mine))
+    rows = [r for source, _, _ in srcs for r in found[source]]
     return pd.DataFrame(rows)
