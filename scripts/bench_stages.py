@@ -11,7 +11,8 @@ the cold warm-up.
     python scripts/bench_stages.py compiles --cache DIR
         in a fresh one-thread process using cache DIR (as a stage's worker): generate a
         4-episode campaign of the paper's design, identify two records with both paper
-        pipelines, run a quick tracking drive; prints the numba compiles (0 after a warm-up)
+        pipelines, run a quick tracking drive; then, on all numba threads as the parent does,
+        the analysis's replays of that campaign; prints the numba compiles (0 after a warm-up)
 
 ``warmup`` and ``compiles`` set NUMBA_CACHE_DIR before numba is imported.
 """
@@ -59,15 +60,16 @@ def _warmup(args: argparse.Namespace) -> None:
 
 
 def _compiles(args: argparse.Namespace) -> None:
+    import numba
     from numba.core import event
 
     from fatigue_sim.dataset import generate, load
-    from fatigue_sim.executors import pin_threads
     from fatigue_sim.identification import identify
     from fatigue_sim.reproduce import tracking as rt
     from fatigue_sim.reproduce.spec import resolve_spec
 
-    pin_threads(1)
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)  # as a stage's worker
     seen: list[str] = []
 
     class Listener(event.Listener):
@@ -82,7 +84,7 @@ def _compiles(args: argparse.Namespace) -> None:
     camp = spec.effective_campaign()
     out = Path(tempfile.mkdtemp(prefix="bench_stages_")) / "ds"
     small = camp.replace(name="compiles", profiles=camp.profiles[:2], levels=camp.levels[:2],
-                         vehicles=camp.vehicles[:1], repetitions=1, duration=20.0,
+                         vehicles=camp.vehicles[:1], repetitions=1, duration=60.0,
                          episodes_per_part=2)
     with event.install_listener("numba:compile", Listener()):
         generate(small, out, workers=1, progress=False)
@@ -94,6 +96,14 @@ def _compiles(args: argparse.Namespace) -> None:
                          objective=p.objective, budget=400, seed=1, intervals=p.intervals,
                          check_stability=True)
         rt.run_drive(rt._drive_tasks(rt.SETTINGS["quick"])[0])
+        worker = len(seen)
+        numba.set_num_threads(threads)  # as the parent: the analysis's replays
+        from fatigue_sim.reproduce.replay import track_differences
+
+        frame = ds.episodes.to_pandas()[["episode_id", "Tp", "Th", "td"]]
+        track_differences(ds, {"truth": frame})
+    print(f"as a worker: {worker} numba compiles; as the parent ({threads} threads): "
+          f"{len(seen) - worker}")
     print(f"numba compiles: {len(seen)} {sorted(set(seen))}")
 
 

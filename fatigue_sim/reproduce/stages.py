@@ -137,6 +137,23 @@ def _tiny_campaign(campaign: CampaignSpec) -> CampaignSpec:
         duration=round(round(6.0 / campaign.dt) * campaign.dt, 12), episodes_per_part=1)
 
 
+def _compile_parallel_replay(scratch: Path) -> None:
+    """Compile (or load) the parallel closed loop and speed maps the analysis's replays run in
+    the parent on its numba threads (:mod:`.replay`), with the arguments they give them: one
+    replay of the warm-up's episode with the parallel kernels forced (one thread here)."""
+    from .. import _kernels as K
+    from .replay import replay
+
+    ds = load(scratch, verify="size")
+    t = ds.episode(0).truth
+    saved = K.launch
+    K.launch = lambda serial, parallel, work, rows, *args: parallel(*args)
+    try:
+        replay(ds, np.array([0]), np.array([[t.Tp, t.Th, t.td]]))
+    finally:
+        K.launch = saved
+
+
 def run_warm_up_part(task: WarmUpTask) -> float:
     """Compile (or load from numba's cache) the kernels of one warm-up part, on one numba
     thread (as the stages' workers run: their serial kernels, not the parallel ones). Returns
@@ -150,6 +167,7 @@ def run_warm_up_part(task: WarmUpTask) -> float:
     try:
         if task.part == "generate":
             generate(_tiny_campaign(task.campaign), scratch, workers=1, progress=False)
+            _compile_parallel_replay(scratch)
         elif task.part == "tracking":
             from .tracking import warm_up_tracking
 
