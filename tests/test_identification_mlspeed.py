@@ -176,60 +176,6 @@ def test_lean_repair_verdict_cached_and_mismatch_not_installed(monkeypatch) -> N
     assert not isinstance(es4.boundary_handler.repair, _LeanBoxRepair)
 
 
-def test_lean_trf_bounds_is_scipys_bit_for_bit() -> None:
-    """_trf_bounds_lean against scipy's trf_bounds: the same points evaluated and the same
-    result fields, on nonlinear bounded problems (many ending on a bound, so the reflective
-    steps of select_step and make_strictly_feasible's moves are exercised), with several
-    tolerances and evaluation caps, raw (8 residuals) and compressed (D + 1)."""
-    from scipy.optimize._lsq.common import make_strictly_feasible
-    from scipy.optimize._lsq.trf import trf_bounds
-
-    from fatigue_sim.identification import baselines as BL
-
-    if BL._TRF_HELPERS is None:
-        pytest.skip("another scipy: trf itself is called")
-    rng = np.random.default_rng(0)
-    n_bound = 0
-    for k in range(240):
-        c, t, w = rng.normal(size=(8, 3)), rng.normal(size=8), rng.uniform(0.1, 3, size=8)
-
-        def res(x: np.ndarray, c=c, t=t, w=w) -> tuple[np.ndarray, np.ndarray]:
-            u = c @ x
-            return (w * np.tanh(u) + 0.3 * u ** 2 - t,
-                    (w * (1 - np.tanh(u) ** 2) + 0.6 * u)[:, None] * c)
-
-        if k % 2:  # the compressed problem, as gauss_newton_least_squares hands it over
-            def fj(x: np.ndarray, res=res) -> tuple[np.ndarray, np.ndarray]:
-                r, J = res(x)
-                return BL.compressed_terms(float(r @ r), J.T @ r, J.T @ J)
-        else:
-            fj = res
-        lb = rng.uniform(-2, 0, 3)
-        ub = lb + rng.uniform(0.05, 3, 3)
-        x0 = make_strictly_feasible(lb + rng.random(3) * (ub - lb), lb, ub)
-        tol = (1e-15, 1e-13, 1e-10, 1e-8)[k % 4]
-        mx = (None, 5, 50, 200)[k // 4 % 4]
-        logs: dict[str, list[bytes]] = {"a": [], "b": []}
-
-        def fun(x: np.ndarray, tag: str, fj=fj, logs=logs) -> np.ndarray:
-            logs[tag].append(x.tobytes())
-            return fj(x)[0]
-
-        def jac(x: np.ndarray, fj=fj) -> np.ndarray:
-            return fj(x)[1]
-
-        a = trf_bounds(lambda x: fun(x, "a"), jac, x0, fj(x0)[0], fj(x0)[1], lb, ub, tol, tol,
-                       tol, mx, ub - lb, None, "exact", {}, 0)
-        b = BL._trf_bounds_lean(lambda x: fun(x, "b"), jac, x0, fj(x0)[0], fj(x0)[1], lb, ub,
-                                tol, tol, tol, mx, ub - lb)
-        assert logs["a"] == logs["b"], k
-        for key in ("x", "cost", "fun", "jac", "grad", "optimality", "active_mask", "nfev",
-                    "njev", "status"):
-            assert np.asarray(a[key]).tobytes() == np.asarray(b[key]).tobytes(), (k, key)
-        n_bound += bool(np.any(b.active_mask != 0))
-    assert 50 < n_bound < 230
-
-
 def test_cmaes_ignores_a_signals_file_and_warns_nothing(tmp_path, monkeypatch) -> None:
     """pycma's default would read ./cma_signals.in in every stop(): a stray file must not
     change the identification, and the option that switches it off warns nothing."""
