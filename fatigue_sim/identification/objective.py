@@ -288,6 +288,7 @@ class ReplayObjective:
         self._form_code = FORMS.index(self.form)
         self._memo: tuple[np.ndarray, np.ndarray] | None = None
         self._serial_items: dict[int, np.ndarray] = {}
+        self._weight_array = np.asarray(self.weights, dtype=float)
         self._ne_calls: dict[int, tuple[Any, ...]] = {}  # normal_equations_point's kernel calls
         self._dom_lo = self.domain[:, 0] - 1e-12
         self._dom_hi = self.domain[:, 1] + 1e-12
@@ -533,15 +534,15 @@ class ReplayObjective:
             return None
         memo = self._memo if self._memo is not None else (np.empty((0, 3), np.int64),
                                                           np.empty(0))
-        slot, first, cu, todo, inside = _memo_plan(X, X.view(np.int64), self._dom_lo,
-                                                   self._dom_hi, *memo)
+        XB = X.view(np.int64)
+        slot, first, cu, todo, inside = _memo_plan(X, XB, self._dom_lo, self._dom_hi, *memo)
         if not inside:
             return None
         if todo.size:
             S = self._run(np.ascontiguousarray(X[first[todo]]), mask=self._mask_est,
                           paper=self.kind == "paper", want_res=False)[0]
-            _memo_store(cu, todo, S, np.asarray(self.weights, dtype=float), self.norm_est)
-        self._memo = (X.view(np.int64)[first], cu)
+            _memo_store(cu, todo, S, self._weight_array, self.norm_est)
+        self._memo = (XB[first], cu)
         self.n_replayed += int(todo.size)
         return cu[slot]
 

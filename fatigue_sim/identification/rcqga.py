@@ -237,10 +237,10 @@ class RCQGAState:
                         self.step_size(self.generation))
         # 3. (in the same step) every migration_period generations the global best replaces
         # the worst of every niche
-        self.x = _decode_weak(np.sin(theta), x, weak, self.lower, self.width,
-                              o.encoding == "sin2", self.x, self.theta, theta, F, g,
-                              bool(o.migration_period)
-                              and self.generation % o.migration_period == 0)
+        self.x = _decode_and_migrate(np.sin(theta), x, weak, self.lower, self.width,
+                                     o.encoding == "sin2", self.x, self.theta, theta, F, g,
+                                     bool(o.migration_period)
+                                     and self.generation % o.migration_period == 0)
         self.theta = theta
 
 
@@ -377,7 +377,7 @@ def _rotate(theta, theta_x, cross, weak, C, E, step):
 
 
 @njit(**_STEP)
-def _decode_weak(s, x, weak, lower, width, sin2, x0, theta0, theta, F, g, migrate):
+def _decode_and_migrate(s, x, weak, lower, width, sin2, x0, theta0, theta, F, g, migrate):
     """x of the rotated individuals from sin θ (the others keep x); then, if ``migrate``, the
     global best g of the old population (x0, theta0) replaces the first worst of every niche
     but its own (in x and, in place, theta)."""
