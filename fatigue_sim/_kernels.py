@@ -29,8 +29,8 @@ from typing import Any
 
 import numba
 import numpy as np
+from llvmlite import ir
 from numba import njit, prange, types
-from numba.core import cgutils
 from numba.extending import intrinsic
 
 from . import linear
@@ -341,38 +341,83 @@ def project_many(RX, RY, RTX, RTY, RK, off, n, ds, x, y, s_guess, s_out, lat_out
         lat_out[k] = lat
 
 
-PREVIEW_CHUNK = 64
-"""Preview points evaluated per pass of :func:`preview_row`'s vector loop (its stack scratch)."""
+_I32_LIMIT = 2 ** 31 - 1
 
 
 @intrinsic
-def stack_scratch(typingctx, size):
-    """A 1-D float64 array of ``size`` (a literal int) elements on the caller's stack.
+def preview_quad(typingctx, RX, RY, RTX, RTY, off, j0, s, u, dtau, inv, ds, cx, cy, tx, ty):
+    """Preview points j0 .. j0+3 of :func:`preview_row`'s fast path as one 4-wide computation.
 
-    Its memory is an ``alloca`` in the entry block of the compiled function, which LLVM knows
-    no argument can point to: a loop that gathers from the caller's arrays and stores only into
-    this scratch has no possible aliasing, so the loop vectoriser can use gather instructions
-    (a store into an argument array blocks it: LLVM cannot bound the gathered addresses for a
-    run-time overlap check). Uninitialised; valid until the compiled function returns (never
-    return it). No allocation, so usable in ``_nrt=False`` kernels.
+    Returns the four lateral coordinates ``(y - cy) * tx - (x - cx) * ty`` of the centreline
+    points at stations ``s + u * ((j0 + k) * dtau)``, k = 0..3, each computed with the IEEE
+    operations of ``q = (s + u * (j * dtau)) * inv``, ``i = int(q)``, :func:`hermite_xy` at
+    ``(off + i, q - i)``, in the same order: the same bits as the scalar path, lane by lane.
+
+    Written as LLVM vector IR because the loop vectoriser turns the knot loads into gathers
+    (real ones on Intel, scalar loads and inserts on AMD Zen): here each point's two adjacent
+    knots of each table are one 16-byte load, and eight in-register shuffles per table make the
+    four lanes. Knot indices are 32-bit in the lanes (AVX2 has no packed double/int64
+    conversions); the caller guarantees ``0 <= q < 2**31 - 1`` and that knots
+    ``off + i`` and ``off + i + 1`` exist (the condition of :func:`preview_row`'s fast path).
     """
-    if not isinstance(size, types.IntegerLiteral) or size.literal_value < 1:
-        return None
-    n = size.literal_value
-    arrty = types.Array(types.float64, 1, "C")
+    sig = types.UniTuple(types.float64, 4)(RX, RY, RTX, RTY, off, j0, s, u, dtau, inv, ds, cx,
+                                           cy, tx, ty)
 
     def codegen(context, builder, sig, args):
-        elt = context.get_data_type(types.float64)
-        ptr = cgutils.alloca_once(builder, elt, size=n)
-        ary = context.make_array(arrty)(context, builder)
-        intp = context.get_value_type(types.intp)
-        itemsize = context.get_abi_sizeof(elt)
-        context.populate_array(ary, data=ptr, shape=cgutils.pack_array(builder, [intp(n)]),
-                               strides=cgutils.pack_array(builder, [intp(itemsize)]),
-                               itemsize=intp(itemsize), meminfo=None)
-        return ary._getvalue()
+        tables, (off_, j0_, s_, u_, dtau_, inv_, ds_, cx_, cy_, tx_, ty_) = args[:4], args[4:]
+        f8, i32, i64 = ir.DoubleType(), ir.IntType(32), ir.IntType(64)
+        v4d, v4i, v2d = ir.VectorType(f8, 4), ir.VectorType(i32, 4), ir.VectorType(f8, 2)
 
-    return arrty(size), codegen
+        def lanes(*idx):
+            return ir.Constant(ir.VectorType(i32, len(idx)), idx)
+
+        def splat(x, ty=v4d):
+            v = builder.insert_element(ir.Constant(ty, ir.Undefined), x, i32(0))
+            return builder.shuffle_vector(v, v, lanes(0, 0, 0, 0))
+
+        def const(c):
+            return ir.Constant(v4d, [c] * 4)
+
+        fm, fa, fs = builder.fmul, builder.fadd, builder.fsub
+        data = [context.make_array(ty)(context, builder, value=a).data
+                for ty, a in zip(sig.args[:4], tables)]
+        j0v = builder.trunc(context.cast(builder, j0_, sig.args[5], types.int64), i32)
+        jf = builder.sitofp(builder.add(splat(j0v, v4i), lanes(0, 1, 2, 3)), v4d)
+        q = fm(fa(splat(s_), fm(splat(u_), fm(jf, splat(dtau_)))), splat(inv_))
+        iq = builder.fptosi(q, v4i)
+        t = fs(q, builder.sitofp(iq, v4d))
+        base = context.cast(builder, off_, sig.args[4], types.int64)
+        pairs = [[], [], [], []]  # per table, per lane: <knot i, knot i + 1>
+        for lane in range(4):
+            k = builder.add(base, builder.sext(builder.extract_element(iq, i32(lane)), i64))
+            for tab, ptr in zip(pairs, data):
+                load = builder.load(builder.bitcast(builder.gep(ptr, [k]), v2d.as_pointer()))
+                load.align = 8
+                tab.append(load)
+        at_i, at_i1 = [], []
+        for p0, p1, p2, p3 in pairs:
+            ab = builder.shuffle_vector(p0, p1, lanes(0, 1, 2, 3))
+            cd = builder.shuffle_vector(p2, p3, lanes(0, 1, 2, 3))
+            at_i.append(builder.shuffle_vector(ab, cd, lanes(0, 2, 4, 6)))
+            at_i1.append(builder.shuffle_vector(ab, cd, lanes(1, 3, 5, 7)))
+        (x0, y0, tx0, ty0), (x1, y1, tx1, ty1) = at_i, at_i1
+        # hermite_xy, operation for operation
+        t2 = fm(t, t)
+        omt = fs(const(1.0), t)
+        h00 = fm(fm(fa(const(1.0), fm(const(2.0), t)), omt), omt)
+        h10 = fm(fm(t, omt), omt)
+        h01 = fm(t2, fs(const(3.0), fm(const(2.0), t)))
+        h11 = fm(t2, fs(t, const(1.0)))
+        dsv = splat(ds_)
+        h10d = fm(h10, dsv)
+        h11d = fm(h11, dsv)
+        x = fa(fa(fa(fm(h00, x0), fm(h10d, tx0)), fm(h01, x1)), fm(h11d, tx1))
+        y = fa(fa(fa(fm(h00, y0), fm(h10d, ty0)), fm(h01, y1)), fm(h11d, ty1))
+        lat = fs(fm(fs(y, splat(cy_)), splat(tx_)), fm(fs(x, splat(cx_)), splat(ty_)))
+        return context.make_tuple(builder, sig.return_type,
+                                  [builder.extract_element(lat, i32(k)) for k in range(4)])
+
+    return sig, codegen
 
 
 @njit(**_INLINE)
@@ -380,25 +425,27 @@ def preview_row(RX, RY, RTX, RTY, off, n, ds, s, u, dtau, M, cx, cy, tx, ty, out
     """out[b, o0 + j] = P(j * dtau) for j = 0..M: the whole preview profile in one frame.
 
     Bit for bit ``preview_point(..., s, u, j * dtau, cx, cy, tx, ty)``. When every point lies
-    inside the knot table (the usual case) the points are computed in passes of
-    :data:`PREVIEW_CHUNK` into a stack scratch (:func:`stack_scratch`): that loop has no
-    branches and no store that could alias the knot arrays, so LLVM vectorises it with gather
-    loads (the same IEEE operations per point, lane by lane: the same bits); a second loop
-    copies the scratch into ``out`` (converting to its dtype). The general path (a point
-    before the start or beyond the end of the table) goes through ``road_eval``.
+    inside the knot table (the usual case) the points are computed four at a time by
+    :func:`preview_quad` (the same IEEE operations per point, lane by lane: the same bits) and
+    the last ``(M + 1) % 4`` by :func:`hermite_xy`; the general path (a point before the start
+    or beyond the end of the table) goes through ``road_eval``.
     """
     inv = 1.0 / ds
-    if s > 0.0 and (s + u * (M * dtau)) * inv < n - 1:
-        buf = stack_scratch(PREVIEW_CHUNK)
-        for j0 in range(0, M + 1, PREVIEW_CHUNK):
-            m = min(PREVIEW_CHUNK, M + 1 - j0)
-            for k in range(m):
-                q = (s + u * ((j0 + k) * dtau)) * inv
-                i = int(q)
-                x, y = hermite_xy(RX, RY, RTX, RTY, off + i, q - i, ds)
-                buf[k] = (y - cy) * tx - (x - cx) * ty
-            for k in range(m):
-                out[b, o0 + j0 + k] = buf[k]
+    if s > 0.0 and (s + u * (M * dtau)) * inv < n - 1 and n < _I32_LIMIT:
+        j = 0
+        while j + 4 <= M + 1:
+            p0, p1, p2, p3 = preview_quad(RX, RY, RTX, RTY, off, j, s, u, dtau, inv, ds, cx, cy,
+                                          tx, ty)
+            out[b, o0 + j] = p0
+            out[b, o0 + j + 1] = p1
+            out[b, o0 + j + 2] = p2
+            out[b, o0 + j + 3] = p3
+            j += 4
+        for jj in range(j, M + 1):
+            q = (s + u * (jj * dtau)) * inv
+            i = int(q)
+            x, y = hermite_xy(RX, RY, RTX, RTY, off + i, q - i, ds)
+            out[b, o0 + jj] = (y - cy) * tx - (x - cx) * ty
         return
     for jj in range(M + 1):
         out[b, o0 + jj] = preview_point(RX, RY, RTX, RTY, off, n, ds, s, u, jj * dtau,

@@ -1,8 +1,9 @@
 """The vector env's fast paths give the reference numbers bit for bit.
 
-* ``_kernels.preview_row`` (vectorised through a stack scratch) equals ``preview_point`` point
-  by point for rows inside the table, near both ends (the general path), longer than one scratch
-  pass, and written into float32 and float64 outputs at an offset.
+* ``_kernels.preview_row`` (four points at a time in ``preview_quad``'s vector lanes, the rest
+  one by one) equals ``preview_point`` point by point for rows inside the table, near both ends
+  (the general path), for point counts with every remainder modulo four and fewer than four,
+  and written into float32 and float64 outputs at an offset.
 * The preview-follower acting on float32 observations (no float64 copy, entries converted as
   read) gives the actions, commands and disturbances of acting on a float64 copy; a bad
   observation raises before any row state changes (the noise stream is not consumed).
@@ -38,12 +39,12 @@ def _reference(road, s, u, dtau, M, FR):
     return ref
 
 
-@pytest.mark.parametrize(("dtau", "horizon"), [(0.05, 3.0), (0.02, 3.0), (0.1, 0.4)])
-def test_preview_row_scratch_path_is_bit_identical(dtau, horizon):
+@pytest.mark.parametrize(("dtau", "M"), [(0.05, 60), (0.02, 150), (0.1, 4), (0.1, 7), (0.1, 6),
+                                         (0.2, 2), (0.5, 0)])
+def test_preview_row_fast_path_is_bit_identical(dtau, M):
+    # M + 1 points: every remainder after the quads (1, 3, 1, 0, 3), and fewer than one quad
     road = Road.preset("large_curvature", seed=2)
-    grid = PreviewGrid(dtau=dtau, horizon=horizon)
-    M = grid.M  # 60, 150 (three scratch passes), 4
-    assert (M + 1 > K.PREVIEW_CHUNK) == (dtau == 0.02)
+    horizon = M * dtau
     rng = np.random.default_rng(1)
     far = 40.0 * horizon
     # inside the table, near the start, across the end (general path) and beyond both ends
