@@ -39,6 +39,7 @@ import gymnasium as gym
 import numpy as np
 
 import fatigue_sim  # noqa: F401  (registers fatigue_sim/LaneFollowing-v0)
+from fatigue_sim.machine import cpu_model
 
 ENV_ID = "fatigue_sim/LaneFollowing-v0"
 
@@ -294,7 +295,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", help="write the results to this JSON file")
     args = p.parse_args(argv)
     results: dict[str, Any] = {"python": sys.version.split()[0], "numpy": np.__version__,
-                               "gymnasium": gym.__version__, "cpus": os.cpu_count()}
+                               "gymnasium": gym.__version__, "cpus": os.cpu_count(),
+                               "cpu": cpu_model()}
     if args.rl_model:
         results["rl"] = rl_comparison(args)
         for name, r in results["rl"].items():
@@ -303,8 +305,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"{100 * r['rms_y_mean_m']:6.2f} cm, max {100 * r['rms_y_max_m']:6.2f} cm, "
                       f"left the road {r['left_road']}/{args.episodes}")
     else:
-        print(f"throughput: {args.repeats} repeats, {args.num_envs} sub-envs, load "
-              f"{os.getloadavg()[0]:.2f}", flush=True)
+        print(f"throughput on {cpu_model()}: {args.repeats} repeats, {args.num_envs} sub-envs, "
+              f"load {os.getloadavg()[0]:.2f}", flush=True)
         results["throughput"] = r = throughput(args)
         med = r["median_steps_per_s"]
         print(f"\ncompile (first reset + step): single {r['compile_single_s']:.1f} s, vector "

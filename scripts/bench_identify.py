@@ -127,7 +127,9 @@ def _machine() -> dict:
     import numba
 
     la = os.getloadavg()
-    return {"cpus": os.cpu_count(), "numba_threads": numba.get_num_threads(),
+    from fatigue_sim.machine import cpu_model
+
+    return {"cpu": cpu_model(), "cpus": os.cpu_count(), "numba_threads": numba.get_num_threads(),
             "load_avg_1_5_15": [round(v, 2) for v in la]}
 
 
@@ -255,8 +257,8 @@ def speed(repeats: int, n_records: int, reference: bool) -> dict:
     numba.set_num_threads(1)  # per-core figures
     res: dict = {"machine_before": _machine()}
     m = res["machine_before"]
-    print(f"host: {m['cpus']} CPUs, load average {m['load_avg_1_5_15']} (1/5/15 min); one "
-          f"numba thread; CPU = process time (per core), wall = elapsed", flush=True)
+    print(f"host: {m['cpu']}, {m['cpus']} CPUs, load average {m['load_avg_1_5_15']} (1/5/15 "
+          f"min); one numba thread; CPU = process time (per core), wall = elapsed", flush=True)
     ref = _reference_kernel() if reference else None
     road = Road.preset("large_curvature", seed=0)
     tr = simulate(road, CAR, DriverParams(1.35, 0.15, 0.30, math.radians(1.0)), duration=60.0,

@@ -31,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from fatigue_sim.machine import cpu_model
+
 FLOPS_PER_STEP = 420
 """Floating-point operations of one closed-loop step (counted in the source of
 ``closed_loop_kernel``, one Newton iteration of the projection, the usual case): projection
@@ -218,7 +220,7 @@ def main() -> None:
         return
     ncpu = os.cpu_count() or 1
     print(f"fatigue_sim.simulate, paper road, {args.episodes} x {args.duration:g} s at 100 Hz; "
-          f"{ncpu} CPUs, load {os.getloadavg()[0]:.2f}", flush=True)
+          f"{cpu_model()}, {ncpu} CPUs, load {os.getloadavg()[0]:.2f}", flush=True)
     rows = []
     for layer in args.layers.split(","):
         if not _layer_available(layer):
@@ -231,7 +233,7 @@ def main() -> None:
                 rows.append(r)
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump({"cpu_count": ncpu, "rows": rows}, fh, indent=2)
+            json.dump({"cpu_count": ncpu, "cpu": cpu_model(), "rows": rows}, fh, indent=2)
 
 
 if __name__ == "__main__":

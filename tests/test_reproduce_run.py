@@ -84,6 +84,10 @@ def test_end_to_end_outputs(clean_run):
         assert set(report.verdicts[key].values()) <= allowed
     md = (out / "report.md").read_text()
     assert "## The paper's conclusions, tested" in md and "figures/fig6b.png" in md
+    from fatigue_sim.machine import machine_line
+
+    assert f"Machine: {machine_line()}" in md  # the timings say where they were measured
+    assert json.loads((out / "report.json").read_text())["timings"]["machine"] == machine_line()
     assert report.n_failed == 0 and "C5b" in report.claims_table()
     # the variance split is an identity
     vs = report.tables["variance_split"]

@@ -377,6 +377,8 @@ def render_markdown(spec: ReproduceSpec, res: AnalysisResult, info: Mapping[str,
 
     # ---- timings ----
     L += ["## Timings", ""]
+    if info.get("machine"):
+        L += [f"Machine: {info['machine']} (wall times compare only on one machine).", ""]
     tm = info["timings"]
     L += [md_table(["stage", "wall [s]"], [[k, f"{v:.1f}"] for k, v in tm.items()]), ""]
     per = info.get("per_record", {})
@@ -446,7 +448,8 @@ def report_dict(spec: ReproduceSpec, res: AnalysisResult, info: Mapping[str, Any
     return _clean({"format": FORMAT, "format_version": 1, "spec": spec.to_dict(),
                    "command": info["command"], "package_version": info["version"],
                    "results": results,
-                   "timings": {"stages": info["timings"], "per_record": info.get("per_record"),
+                   "timings": {"machine": info.get("machine"), "stages": info["timings"],
+                               "per_record": info.get("per_record"),
                                "analysis": res.timings}})
 
 
