@@ -1,7 +1,8 @@
 """What machine a measurement ran on: CPU model, CPU count, numba's code target.
 
 Wall-clock figures only compare on the same machine (the project's own benchmarks moved 1.6–2.2x
-when its host changed from an Intel to an AMD EPYC VM, peers included), so every benchmark and
+when its host changed from an Intel to an AMD EPYC Zen 3 VM, peers included, and back up on an
+EPYC Zen 5 that reports the same model name), so every benchmark and
 the reproduction report name the machine beside their timings. Standard library only; numba's
 target is asked for only when numba is already imported (``fatigue-sim --help`` imports none).
 """
@@ -15,15 +16,27 @@ from pathlib import Path
 
 
 def cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo`` on Linux; ``platform.processor()`` elsewhere)."""
+    """The CPU's model name, with its family and model numbers where the kernel gives them.
+
+    From the first processor of ``/proc/cpuinfo`` on Linux (``"AMD EPYC (family 26, model 2)"``:
+    a VM's model name alone may not tell a Zen 3 from a Zen 5); ``platform.processor()``
+    elsewhere.
+    """
+    fields: dict[str, str] = {}
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             key, _, value = line.partition(":")
-            if key.strip() == "model name" and value.strip():
-                return value.strip()
+            key = key.strip()
+            if not key and fields:
+                break  # the end of the first processor's block
+            fields.setdefault(key, value.strip())
     except OSError:
         pass
-    return platform.processor() or platform.machine() or "unknown CPU"
+    name = fields.get("model name", "")
+    if not name:
+        return platform.processor() or platform.machine() or "unknown CPU"
+    family, model = fields.get("cpu family", ""), fields.get("model", "")
+    return f"{name} (family {family}, model {model})" if family and model else name
 
 
 def numba_target() -> str | None:

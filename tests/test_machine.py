@@ -24,6 +24,9 @@ def test_cpu_model_reads_proc_cpuinfo_or_falls_back(monkeypatch, tmp_path):
 
     monkeypatch.setattr(machine, "Path", lambda p: fake if p == "/proc/cpuinfo" else real(p))
     assert machine.cpu_model() == "Test CPU 9000"
+    block = "processor\t: {}\ncpu family\t: {}\nmodel\t\t: {}\nmodel name\t: AMD EPYC\n"
+    fake.write_text(block.format(0, 26, 2) + "\n" + block.format(1, 25, 1))
+    assert machine.cpu_model() == "AMD EPYC (family 26, model 2)"  # the first processor's
     fake.write_text("processor\t: 0\n")  # no model name (some ARM kernels)
     assert machine.cpu_model()  # platform's answer, never empty
     monkeypatch.setattr(machine, "Path", lambda p: tmp_path / "missing")
