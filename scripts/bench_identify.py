@@ -310,6 +310,7 @@ def speed(repeats: int, n_records: int, reference: bool) -> dict:
         obj = ReplayObjective(tr, vehicle=CAR, config=ObjectiveConfig(kind=kind))
         b = check_bounds(None, obj)
         obj(np.array([[1.0, 0.1, 0.2]] * 8))
+        minimize(obj, b, "rcqga", rng=0)  # untimed: compiles RCQGA's own kernels
         obj.n_replayed = 0
         cpu, wall, r = _timed(lambda o=obj, bb=b: minimize(o, bb, "rcqga", rng=0), repeats)
         assert r.nfev == BUDGET
@@ -336,6 +337,9 @@ def speed(repeats: int, n_records: int, reference: bool) -> dict:
     for label, (rd, recs) in (("gentle (issue 9 spec)", _gentle_records(n_records)),
                               ("large_curvature (coverage spec)", _lc_records(n_records))):
         tot, lsq, ivs, nev, flagged = [], [], [], [], 0
+        # untimed: the first call compiles the Jacobian and interval kernels (seconds), which
+        # is per process, not per record
+        identify(recs[0], rd, CAR, method="lsq", seed=0, check_stability=False)
         for i, rec in enumerate(recs):
             c0 = time.process_time()
             r = identify(rec, rd, CAR, method="lsq", seed=i, check_stability=False)
