@@ -12,7 +12,13 @@ from __future__ import annotations
 import os
 import platform
 import sys
+from importlib import metadata
 from pathlib import Path
+
+#: The libraries whose CPU-dispatched or version-dependent arithmetic can move a result's last
+#: bits: a seed gives the same bits on one machine with one set of these.
+NUMERIC_LIBRARIES = ("numpy", "scipy", "numba", "llvmlite", "pandas", "pyarrow", "cma", "pymoo",
+                     "gymnasium")
 
 
 def cpu_model() -> str:
@@ -60,4 +66,23 @@ def machine_line() -> str:
     return f"{m['cpu']}, {m['cpus']} CPUs{tail}"
 
 
-__all__ = ["cpu_model", "machine_line", "machine_summary", "numba_target"]
+def library_versions() -> dict[str, str]:
+    """``{"python": "3.11.7", "numpy": "2.4.6", ...}`` for :data:`NUMERIC_LIBRARIES` (installed
+    distributions' metadata; nothing is imported; a missing one is ``"not installed"``)."""
+    out = {"python": platform.python_version()}
+    for name in NUMERIC_LIBRARIES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def library_line() -> str:
+    """One line for a report: ``"Python 3.11.7, numpy 2.4.6, scipy 1.17.1, ..."``."""
+    v = library_versions()
+    return ", ".join([f"Python {v.pop('python')}"] + [f"{k} {x}" for k, x in v.items()])
+
+
+__all__ = ["NUMERIC_LIBRARIES", "cpu_model", "library_line", "library_versions", "machine_line",
+           "machine_summary", "numba_target"]

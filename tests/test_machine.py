@@ -41,3 +41,12 @@ def test_numba_target_only_when_numba_is_loaded():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.split()
     assert out == ["True", "True", "True"]
+
+
+def test_library_versions_name_every_numeric_library():
+    v = machine.library_versions()
+    assert list(v) == ["python", *machine.NUMERIC_LIBRARIES]
+    import numpy
+
+    assert v["numpy"] == numpy.__version__  # from metadata, without importing anything new
+    assert machine.library_line().startswith(f"Python {v['python']}, numpy {v['numpy']}")

@@ -379,6 +379,12 @@ def render_markdown(spec: ReproduceSpec, res: AnalysisResult, info: Mapping[str,
     L += ["## Timings", ""]
     if info.get("machine"):
         L += [f"Machine: {info['machine']} (wall times compare only on one machine).", ""]
+    if info.get("libraries"):
+        libs = dict(info["libraries"])
+        py = libs.pop("python", "?")
+        L += [f"Libraries: Python {py}, " + ", ".join(f"{k} {v}" for k, v in libs.items())
+              + " (a seed gives the same bits on one machine with these versions; across "
+              "machines and versions the last bits may move, see docs/design-notes.md).", ""]
     tm = info["timings"]
     L += [md_table(["stage", "wall [s]"], [[k, f"{v:.1f}"] for k, v in tm.items()]), ""]
     per = info.get("per_record", {})
@@ -448,6 +454,8 @@ def report_dict(spec: ReproduceSpec, res: AnalysisResult, info: Mapping[str, Any
     return _clean({"format": FORMAT, "format_version": 1, "spec": spec.to_dict(),
                    "command": info["command"], "package_version": info["version"],
                    "results": results,
+                   "environment": {"machine": info.get("machine"),
+                                   "libraries": info.get("libraries")},
                    "timings": {"machine": info.get("machine"), "stages": info["timings"],
                                "per_record": info.get("per_record"),
                                "analysis": res.timings}})

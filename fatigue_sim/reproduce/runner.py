@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from .._version import __version__
-from ..machine import machine_line
+from ..machine import library_versions, machine_line
 from .analysis import analyse
 from .report import Report, publish, render_markdown, report_dict, write_staging
 from .spec import ReproduceSpec, resolve_spec
@@ -155,7 +155,7 @@ def run(scale: str | Path | ReproduceSpec = "quick", out: str | Path | None = No
                  for e, m in zip(f["episodes"], f["errors"])],
                 columns=["pipeline", "episode_id", "error"])
             info = {"command": command, "version": __version__, "campaign": campaign,
-                    "machine": machine_line(),
+                    "machine": machine_line(), "libraries": library_versions(),
                     "wall": timings["total"], "timings": timings, "per_record": per_record,
                     "vehicle_model": get_vehicle_model(spec.vehicle_model).description,
                     "resumed": "resumed: finished work reused" if resumed else "fresh run",
