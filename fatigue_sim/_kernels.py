@@ -344,80 +344,115 @@ def project_many(RX, RY, RTX, RTY, RK, off, n, ds, x, y, s_guess, s_out, lat_out
 _I32_LIMIT = 2 ** 31 - 1
 
 
-@intrinsic
-def preview_quad(typingctx, RX, RY, RTX, RTY, off, j0, s, u, dtau, inv, ds, cx, cy, tx, ty):
-    """Preview points j0 .. j0+3 of :func:`preview_row`'s fast path as one 4-wide computation.
+def _preview_lanes(width: int):
+    """The ``@intrinsic`` computing ``width`` preview points of :func:`preview_row`'s fast path."""
 
-    Returns the four lateral coordinates ``(y - cy) * tx - (x - cx) * ty`` of the centreline
-    points at stations ``s + u * ((j0 + k) * dtau)``, k = 0..3, each computed with the IEEE
-    operations of ``q = (s + u * (j * dtau)) * inv``, ``i = int(q)``, :func:`hermite_xy` at
-    ``(off + i, q - i)``, in the same order: the same bits as the scalar path, lane by lane.
+    @intrinsic
+    def lanes_kernel(typingctx, RX, RY, RTX, RTY, off, j0, s, u, dtau, inv, ds, cx, cy, tx, ty):
+        sig = types.UniTuple(types.float64, width)(RX, RY, RTX, RTY, off, j0, s, u, dtau, inv,
+                                                   ds, cx, cy, tx, ty)
 
-    Written as LLVM vector IR because the loop vectoriser turns the knot loads into gathers
-    (real ones on Intel, scalar loads and inserts on AMD Zen): here each point's two adjacent
-    knots of each table are one 16-byte load, and eight in-register shuffles per table make the
-    four lanes. Knot indices are 32-bit in the lanes (AVX2 has no packed double/int64
-    conversions); the caller guarantees ``0 <= q < 2**31 - 1`` and that knots
-    ``off + i`` and ``off + i + 1`` exist (the condition of :func:`preview_row`'s fast path).
-    """
-    sig = types.UniTuple(types.float64, 4)(RX, RY, RTX, RTY, off, j0, s, u, dtau, inv, ds, cx,
-                                           cy, tx, ty)
+        def codegen(context, builder, sig, args):
+            return _preview_lanes_ir(context, builder, sig, args, width)
 
-    def codegen(context, builder, sig, args):
-        tables, (off_, j0_, s_, u_, dtau_, inv_, ds_, cx_, cy_, tx_, ty_) = args[:4], args[4:]
-        f8, i32, i64 = ir.DoubleType(), ir.IntType(32), ir.IntType(64)
-        v4d, v4i, v2d = ir.VectorType(f8, 4), ir.VectorType(i32, 4), ir.VectorType(f8, 2)
+        return sig, codegen
 
-        def lanes(*idx):
-            return ir.Constant(ir.VectorType(i32, len(idx)), idx)
+    return lanes_kernel
 
-        def splat(x, ty=v4d):
-            v = builder.insert_element(ir.Constant(ty, ir.Undefined), x, i32(0))
-            return builder.shuffle_vector(v, v, lanes(0, 0, 0, 0))
 
-        def const(c):
-            return ir.Constant(v4d, [c] * 4)
+def _preview_lanes_ir(context, builder, sig, args, W):
+    """LLVM IR of ``W`` preview points (see :data:`preview_quad`); returns the W-tuple."""
+    tables, (off_, j0_, s_, u_, dtau_, inv_, ds_, cx_, cy_, tx_, ty_) = args[:4], args[4:]
+    f8, i32, i64 = ir.DoubleType(), ir.IntType(32), ir.IntType(64)
+    vWd, vWi, v2d = ir.VectorType(f8, W), ir.VectorType(i32, W), ir.VectorType(f8, 2)
 
-        fm, fa, fs = builder.fmul, builder.fadd, builder.fsub
-        data = [context.make_array(ty)(context, builder, value=a).data
-                for ty, a in zip(sig.args[:4], tables)]
-        j0v = builder.trunc(context.cast(builder, j0_, sig.args[5], types.int64), i32)
-        jf = builder.sitofp(builder.add(splat(j0v, v4i), lanes(0, 1, 2, 3)), v4d)
-        q = fm(fa(splat(s_), fm(splat(u_), fm(jf, splat(dtau_)))), splat(inv_))
-        iq = builder.fptosi(q, v4i)
-        t = fs(q, builder.sitofp(iq, v4d))
-        base = context.cast(builder, off_, sig.args[4], types.int64)
-        pairs = [[], [], [], []]  # per table, per lane: <knot i, knot i + 1>
-        for lane in range(4):
-            k = builder.add(base, builder.sext(builder.extract_element(iq, i32(lane)), i64))
-            for tab, ptr in zip(pairs, data):
-                load = builder.load(builder.bitcast(builder.gep(ptr, [k]), v2d.as_pointer()))
-                load.align = 8
-                tab.append(load)
-        at_i, at_i1 = [], []
-        for p0, p1, p2, p3 in pairs:
-            ab = builder.shuffle_vector(p0, p1, lanes(0, 1, 2, 3))
-            cd = builder.shuffle_vector(p2, p3, lanes(0, 1, 2, 3))
-            at_i.append(builder.shuffle_vector(ab, cd, lanes(0, 2, 4, 6)))
-            at_i1.append(builder.shuffle_vector(ab, cd, lanes(1, 3, 5, 7)))
-        (x0, y0, tx0, ty0), (x1, y1, tx1, ty1) = at_i, at_i1
-        # hermite_xy, operation for operation
-        t2 = fm(t, t)
-        omt = fs(const(1.0), t)
-        h00 = fm(fm(fa(const(1.0), fm(const(2.0), t)), omt), omt)
-        h10 = fm(fm(t, omt), omt)
-        h01 = fm(t2, fs(const(3.0), fm(const(2.0), t)))
-        h11 = fm(t2, fs(t, const(1.0)))
-        dsv = splat(ds_)
-        h10d = fm(h10, dsv)
-        h11d = fm(h11, dsv)
-        x = fa(fa(fa(fm(h00, x0), fm(h10d, tx0)), fm(h01, x1)), fm(h11d, tx1))
-        y = fa(fa(fa(fm(h00, y0), fm(h10d, ty0)), fm(h01, y1)), fm(h11d, ty1))
-        lat = fs(fm(fs(y, splat(cy_)), splat(tx_)), fm(fs(x, splat(cx_)), splat(ty_)))
-        return context.make_tuple(builder, sig.return_type,
-                                  [builder.extract_element(lat, i32(k)) for k in range(4)])
+    def lanes(*idx):
+        return ir.Constant(ir.VectorType(i32, len(idx)), idx)
 
-    return sig, codegen
+    def splat(x, ty=vWd):
+        v = builder.insert_element(ir.Constant(ty, ir.Undefined), x, i32(0))
+        return builder.shuffle_vector(v, v, lanes(*([0] * W)))
+
+    def const(c):
+        return ir.Constant(vWd, [c] * W)
+
+    def concat(parts):  # [<n x double>] * k -> <k n x double>, pairwise
+        while len(parts) > 1:
+            n = parts[0].type.count
+            parts = [builder.shuffle_vector(x, y, lanes(*range(2 * n)))
+                     for x, y in zip(parts[::2], parts[1::2])]
+        return parts[0]
+
+    fm, fa, fs = builder.fmul, builder.fadd, builder.fsub
+    data = [context.make_array(ty)(context, builder, value=a).data
+            for ty, a in zip(sig.args[:4], tables)]
+    j0v = builder.trunc(context.cast(builder, j0_, sig.args[5], types.int64), i32)
+    jf = builder.sitofp(builder.add(splat(j0v, vWi), lanes(*range(W))), vWd)
+    q = fm(fa(splat(s_), fm(splat(u_), fm(jf, splat(dtau_)))), splat(inv_))
+    iq = builder.fptosi(q, vWi)
+    t = fs(q, builder.sitofp(iq, vWd))
+    base = context.cast(builder, off_, sig.args[4], types.int64)
+    pairs = [[], [], [], []]  # per table, per lane: <knot i, knot i + 1>
+    for lane in range(W):
+        k = builder.add(base, builder.sext(builder.extract_element(iq, i32(lane)), i64))
+        for tab, ptr in zip(pairs, data):
+            load = builder.load(builder.bitcast(builder.gep(ptr, [k]), v2d.as_pointer()))
+            load.align = 8
+            tab.append(load)
+    at_i, at_i1 = [], []
+    for p in pairs:  # lanes (i0, i0+1, i1, i1+1, ...): the even ones are knot i, the odd i + 1
+        lo, hi = concat(p[: W // 2]), concat(p[W // 2:])
+        at_i.append(builder.shuffle_vector(lo, hi, lanes(*range(0, 2 * W, 2))))
+        at_i1.append(builder.shuffle_vector(lo, hi, lanes(*range(1, 2 * W, 2))))
+    (x0, y0, tx0, ty0), (x1, y1, tx1, ty1) = at_i, at_i1
+    # hermite_xy, operation for operation
+    t2 = fm(t, t)
+    omt = fs(const(1.0), t)
+    h00 = fm(fm(fa(const(1.0), fm(const(2.0), t)), omt), omt)
+    h10 = fm(fm(t, omt), omt)
+    h01 = fm(t2, fs(const(3.0), fm(const(2.0), t)))
+    h11 = fm(t2, fs(t, const(1.0)))
+    dsv = splat(ds_)
+    h10d = fm(h10, dsv)
+    h11d = fm(h11, dsv)
+    x = fa(fa(fa(fm(h00, x0), fm(h10d, tx0)), fm(h01, x1)), fm(h11d, tx1))
+    y = fa(fa(fa(fm(h00, y0), fm(h10d, ty0)), fm(h01, y1)), fm(h11d, ty1))
+    lat = fs(fm(fs(y, splat(cy_)), splat(tx_)), fm(fs(x, splat(cx_)), splat(ty_)))
+    return context.make_tuple(builder, sig.return_type,
+                              [builder.extract_element(lat, i32(k)) for k in range(W)])
+
+
+preview_quad = _preview_lanes(4)
+preview_quad.__doc__ = """Preview points j0 .. j0+3 of :func:`preview_row`'s fast path, four lanes.
+
+Returns the four lateral coordinates ``(y - cy) * tx - (x - cx) * ty`` of the centreline
+points at stations ``s + u * ((j0 + k) * dtau)``, k = 0..3, each computed with the IEEE
+operations of ``q = (s + u * (j * dtau)) * inv``, ``i = int(q)``, :func:`hermite_xy` at
+``(off + i, q - i)``, in the same order: the same bits as the scalar path, lane by lane.
+
+Written as LLVM vector IR because the loop vectoriser turns the knot loads into gathers
+(real ones on Intel, scalar loads and inserts on AMD Zen): here each point's two adjacent
+knots of each table are one 16-byte load, and in-register shuffles make the lanes. Knot
+indices are 32-bit in the lanes (AVX2 has no packed double/int64 conversions); the caller
+guarantees ``0 <= q < 2**31 - 1`` and that knots ``off + i`` and ``off + i + 1`` exist (the
+condition of :func:`preview_row`'s fast path).
+"""
+preview_oct = _preview_lanes(8)
+preview_oct.__doc__ = """:data:`preview_quad` eight points wide (an AVX-512 register each)."""
+
+
+def _host_has_avx512() -> bool:
+    """Whether numba compiles for this host and it has AVX-512F (8-wide lanes are native)."""
+    from numba.core import config
+
+    if config.CPU_NAME or config.CPU_FEATURES:  # a portable or foreign target: stay 4-wide
+        return False
+    from llvmlite import binding
+
+    return bool(binding.get_host_cpu_features().get("avx512f", False))
+
+
+_PREVIEW_OCT = _host_has_avx512()
 
 
 @njit(**_INLINE)
@@ -433,6 +468,19 @@ def preview_row(RX, RY, RTX, RTY, off, n, ds, s, u, dtau, M, cx, cy, tx, ty, out
     inv = 1.0 / ds
     if s > 0.0 and (s + u * (M * dtau)) * inv < n - 1 and n < _I32_LIMIT:
         j = 0
+        if _PREVIEW_OCT:
+            while j + 8 <= M + 1:
+                p0, p1, p2, p3, p4, p5, p6, p7 = preview_oct(RX, RY, RTX, RTY, off, j, s, u,
+                                                             dtau, inv, ds, cx, cy, tx, ty)
+                out[b, o0 + j] = p0
+                out[b, o0 + j + 1] = p1
+                out[b, o0 + j + 2] = p2
+                out[b, o0 + j + 3] = p3
+                out[b, o0 + j + 4] = p4
+                out[b, o0 + j + 5] = p5
+                out[b, o0 + j + 6] = p6
+                out[b, o0 + j + 7] = p7
+                j += 8
         while j + 4 <= M + 1:
             p0, p1, p2, p3 = preview_quad(RX, RY, RTX, RTY, off, j, s, u, dtau, inv, ds, cx, cy,
                                           tx, ty)

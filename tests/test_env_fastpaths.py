@@ -1,9 +1,10 @@
 """The vector env's fast paths give the reference numbers bit for bit.
 
-* ``_kernels.preview_row`` (four points at a time in ``preview_quad``'s vector lanes, the rest
-  one by one) equals ``preview_point`` point by point for rows inside the table, near both ends
-  (the general path), for point counts with every remainder modulo four and fewer than four,
-  and written into float32 and float64 outputs at an offset.
+* ``_kernels.preview_row`` (eight points at a time in ``preview_oct``'s vector lanes on AVX-512
+  hosts, then four in ``preview_quad``'s, the rest one by one) equals ``preview_point`` point by
+  point for rows inside the table, near both ends (the general path), for point counts with
+  every remainder modulo eight and four and fewer than four, and written into float32 and
+  float64 outputs at an offset; both lane widths are also checked directly, whatever the host.
 * The preview-follower acting on float32 observations (no float64 copy, entries converted as
   read) gives the actions, commands and disturbances of acting on a float64 copy; a bad
   observation raises before any row state changes (the noise stream is not consumed).
@@ -40,9 +41,10 @@ def _reference(road, s, u, dtau, M, FR):
 
 
 @pytest.mark.parametrize(("dtau", "M"), [(0.05, 60), (0.02, 150), (0.1, 4), (0.1, 7), (0.1, 6),
-                                         (0.2, 2), (0.5, 0)])
+                                         (0.1, 11), (0.1, 14), (0.2, 2), (0.5, 0)])
 def test_preview_row_fast_path_is_bit_identical(dtau, M):
-    # M + 1 points: every remainder after the quads (1, 3, 1, 0, 3), and fewer than one quad
+    # M + 1 points: 61 = 7 octs + a quad + 1, 151 = 18 octs + a quad + 3, 5, 8, 7, 12, 15, and
+    # fewer than one quad (on a host without AVX-512 the same counts cover the quads' remainders)
     road = Road.preset("large_curvature", seed=2)
     horizon = M * dtau
     rng = np.random.default_rng(1)
@@ -60,6 +62,31 @@ def test_preview_row_fast_path_is_bit_identical(dtau, M):
         _rows_no_nrt(RX, RY, RTX, RTY, road.n_knots, road.ds, s, u, dtau, M, FR, out, o0)
         assert out[:, o0:].tobytes() == ref.astype(dtype).tobytes()
         assert np.isnan(out[:, :o0]).all()  # nothing written before the offset
+
+
+@njit(cache=False, nogil=True)
+def _lanes(width, RX, RY, RTX, RTY, j0, s, u, dtau, ds, cx, cy, tx, ty, out):
+    inv = 1.0 / ds
+    if width == 8:
+        out[:] = K.preview_oct(RX, RY, RTX, RTY, 0, j0, s, u, dtau, inv, ds, cx, cy, tx, ty)
+    else:
+        out[:4] = K.preview_quad(RX, RY, RTX, RTY, 0, j0, s, u, dtau, inv, ds, cx, cy, tx, ty)
+
+
+@pytest.mark.parametrize("width", [4, 8])
+def test_both_lane_widths_are_bit_identical_on_any_host(width):
+    road = Road.preset("paper", seed=5)
+    RX, RY, RTX, RTY = (np.ascontiguousarray(a) for a in road.table[:4])
+    rng = np.random.default_rng(width)
+    out = np.empty(8)
+    for _ in range(200):
+        s, u, dtau = rng.uniform(1.0, road.length - 200.0), rng.uniform(1.0, 40.0), 0.05
+        j0 = int(rng.integers(0, 60))
+        cx, cy, tx, ty = K.road_frame(RX, RY, RTX, RTY, 0, road.n_knots, road.ds, s)
+        _lanes(width, RX, RY, RTX, RTY, j0, s, u, dtau, road.ds, cx, cy, tx, ty, out)
+        ref = [K.preview_point(RX, RY, RTX, RTY, 0, road.n_knots, road.ds, s, u,
+                               (j0 + k) * dtau, cx, cy, tx, ty) for k in range(width)]
+        assert out[:width].tobytes() == np.array(ref).tobytes()
 
 
 def test_obs_fp_equals_profile_fp_of_a_float64_copy():
