@@ -347,7 +347,6 @@ _I32_LIMIT = 2 ** 31 - 1
 def _preview_lanes(width: int):
     """The ``@intrinsic`` computing ``width`` preview points of :func:`preview_row`'s fast path."""
 
-    @intrinsic
     def lanes_kernel(typingctx, RX, RY, RTX, RTY, off, j0, s, u, dtau, inv, ds, cx, cy, tx, ty):
         sig = types.UniTuple(types.float64, width)(RX, RY, RTX, RTY, off, j0, s, u, dtau, inv,
                                                    ds, cx, cy, tx, ty)
@@ -357,7 +356,9 @@ def _preview_lanes(width: int):
 
         return sig, codegen
 
-    return lanes_kernel
+    # its own name in numba's typing errors and dumps
+    lanes_kernel.__name__ = lanes_kernel.__qualname__ = f"preview_lanes_{width}"
+    return intrinsic(lanes_kernel)
 
 
 def _preview_lanes_ir(context, builder, sig, args, W):
