@@ -469,26 +469,15 @@ def preview_row(RX, RY, RTX, RTY, off, n, ds, s, u, dtau, M, cx, cy, tx, ty, out
     inv = 1.0 / ds
     if s > 0.0 and (s + u * (M * dtau)) * inv < n - 1 and n < _I32_LIMIT:
         j = 0
-        if _PREVIEW_OCT:
-            while j + 8 <= M + 1:
-                p0, p1, p2, p3, p4, p5, p6, p7 = preview_oct(RX, RY, RTX, RTY, off, j, s, u,
-                                                             dtau, inv, ds, cx, cy, tx, ty)
-                out[b, o0 + j] = p0
-                out[b, o0 + j + 1] = p1
-                out[b, o0 + j + 2] = p2
-                out[b, o0 + j + 3] = p3
-                out[b, o0 + j + 4] = p4
-                out[b, o0 + j + 5] = p5
-                out[b, o0 + j + 6] = p6
-                out[b, o0 + j + 7] = p7
-                j += 8
+        while _PREVIEW_OCT and j + 8 <= M + 1:
+            v8 = preview_oct(RX, RY, RTX, RTY, off, j, s, u, dtau, inv, ds, cx, cy, tx, ty)
+            for k in range(8):
+                out[b, o0 + j + k] = v8[k]
+            j += 8
         while j + 4 <= M + 1:
-            p0, p1, p2, p3 = preview_quad(RX, RY, RTX, RTY, off, j, s, u, dtau, inv, ds, cx, cy,
-                                          tx, ty)
-            out[b, o0 + j] = p0
-            out[b, o0 + j + 1] = p1
-            out[b, o0 + j + 2] = p2
-            out[b, o0 + j + 3] = p3
+            v4 = preview_quad(RX, RY, RTX, RTY, off, j, s, u, dtau, inv, ds, cx, cy, tx, ty)
+            for k in range(4):
+                out[b, o0 + j + k] = v4[k]
             j += 4
         for jj in range(j, M + 1):
             q = (s + u * (jj * dtau)) * inv

@@ -78,10 +78,11 @@ def library_versions() -> dict[str, str]:
     return out
 
 
-def library_line() -> str:
-    """One line for a report: ``"Python 3.11.7, numpy 2.4.6, scipy 1.17.1, ..."``."""
-    v = library_versions()
-    return ", ".join([f"Python {v.pop('python')}"] + [f"{k} {x}" for k, x in v.items()])
+def library_line(versions: dict[str, str] | None = None) -> str:
+    """One line for a report: ``"Python 3.11.7, numpy 2.4.6, scipy 1.17.1, ..."`` of
+    ``versions`` (as :func:`library_versions` gives them; default: this process's)."""
+    v = dict(versions if versions is not None else library_versions())
+    return ", ".join([f"Python {v.pop('python', '?')}"] + [f"{k} {x}" for k, x in v.items()])
 
 
 __all__ = ["NUMERIC_LIBRARIES", "cpu_model", "library_line", "library_versions", "machine_line",

@@ -88,7 +88,7 @@ def test_end_to_end_outputs(clean_run):
 
     assert f"Machine: {machine_line()}" in md  # the timings say where they were measured
     rj = json.loads((out / "report.json").read_text())
-    assert rj["timings"]["machine"] == machine_line()
+    assert rj["environment"]["machine"] == machine_line()
     assert rj["environment"]["libraries"]["numpy"] == np.__version__
     assert f"numpy {np.__version__}" in md  # and the library versions
     assert report.n_failed == 0 and "C5b" in report.claims_table()

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from .._storage import json_bytes, write_atomic
+from ..machine import library_line
 from .analysis import AnalysisResult
 from .spec import ReproduceSpec
 
@@ -380,11 +381,9 @@ def render_markdown(spec: ReproduceSpec, res: AnalysisResult, info: Mapping[str,
     if info.get("machine"):
         L += [f"Machine: {info['machine']} (wall times compare only on one machine).", ""]
     if info.get("libraries"):
-        libs = dict(info["libraries"])
-        py = libs.pop("python", "?")
-        L += [f"Libraries: Python {py}, " + ", ".join(f"{k} {v}" for k, v in libs.items())
-              + " (a seed gives the same bits on one machine with these versions; across "
-              "machines and versions the last bits may move, see docs/design-notes.md).", ""]
+        L += [f"Libraries: {library_line(info['libraries'])} (a seed gives the same bits on one "
+              "machine with these versions; across machines and versions the last bits may "
+              "move, see docs/design-notes.md).", ""]
     tm = info["timings"]
     L += [md_table(["stage", "wall [s]"], [[k, f"{v:.1f}"] for k, v in tm.items()]), ""]
     per = info.get("per_record", {})
@@ -456,7 +455,7 @@ def report_dict(spec: ReproduceSpec, res: AnalysisResult, info: Mapping[str, Any
                    "results": results,
                    "environment": {"machine": info.get("machine"),
                                    "libraries": info.get("libraries")},
-                   "timings": {"machine": info.get("machine"), "stages": info["timings"],
+                   "timings": {"stages": info["timings"],
                                "per_record": info.get("per_record"),
                                "analysis": res.timings}})
 
